@@ -1,0 +1,498 @@
+"""The plant ("original model", eq. 7) and the averaged model (eq. 10) of the robot.
+
+State vector (both models): ``x = (X, Y, psi, v_cx, v_cy, omega_z)`` in m, m, rad, m/s, m/s,
+rad/s; ``(X, Y)`` and ``psi`` are inertial, the velocities body-fixed.
+
+The plant is the complete blade-element model of DESIGN.md, decision 4. For a fin with mirror
+sign ``sigma`` (-1 right, +1 left; see :func:`fishlab.fins.side_sign`) at angle ``g``:
+span point ``p(r) = (0, sigma C_p) + r (cos g, sigma sin g)``, normal ``n = (sin g, -sigma cos g)``,
+and the element's normal velocity relative to the water
+
+    w(r) = (V_b + omega x p(r)) . n - r gdot = a + b r,
+    a = v_x sin g - sigma (v_y cos g + omega C_p sin g),   b = -sigma omega - gdot.
+
+The water's force is ``dF = -(rho lambda D_p / 2) w|w| dr n`` with moment ``p x dF``; since ``w``
+is linear in ``r`` the span integrals are evaluated in closed form (piecewise polynomials split
+at the root of ``w``), exact to rounding. The fin's inertial reaction is
+``-m_p`` times the acceleration of its centre of mass ``p(S_p/2)`` relative to the body, with
+moment ``p(S_p/2) x F - I_c sigma gddot`` (``I_c = m_p S_p^2 / 12``, a thin plate); its coupling
+with the body's rotation (centripetal and Coriolis terms) and the fin's added mass are
+neglected. Its exact cycle average is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numba
+import numpy as np
+
+from fishlab.fins import _kinematics, averaged_fin_forces, side_sign
+from fishlab.params import FinBeat, ParameterError, RobotParams
+
+__all__ = [
+    "BeatPair",
+    "Scaling",
+    "UnitScaling",
+    "angle_of_attack",
+    "body_terms",
+    "fin_load",
+    "plant_rhs",
+    "plant_cycle_average",
+    "fin_inputs",
+    "averaged_rhs",
+    "Trajectory",
+    "simulate_plant",
+    "simulate_averaged",
+    "DT_MAX",
+]
+
+#: Largest RK4 step of the plant integrator in s (steps are also aligned with stroke switches).
+DT_MAX = 2.5e-3
+
+
+@dataclass(frozen=True)
+class BeatPair:
+    """The two fins' beat patterns for one fin-beat period (same ``period`` for both)."""
+
+    right: FinBeat
+    left: FinBeat
+
+    def __post_init__(self):
+        if not isinstance(self.right, FinBeat) or not isinstance(self.left, FinBeat):
+            raise ParameterError("BeatPair: right and left must be FinBeat instances")
+        if abs(self.right.period - self.left.period) > 1e-12:
+            raise ParameterError(
+                f"BeatPair: right period {self.right.period} s != left period {self.left.period} s"
+            )
+
+    @property
+    def period(self) -> float:
+        """Fin-beat period ``T_p`` in s."""
+        return self.right.period
+
+    @classmethod
+    def still(cls, robot: RobotParams) -> BeatPair:
+        """Both fins held at the bias angle (no actuation)."""
+        beat = robot.beat(0.0, 1.0)
+        return cls(beat, beat)
+
+
+# --- parameter vector for the compiled kernels -------------------------------------------
+def _pack(robot: RobotParams) -> np.ndarray:
+    return np.array(
+        [
+            robot.m1, robot.m2, robot.J3, robot.c1, robot.c2, robot.c4,
+            robot.fin_offset, robot.fin_span, robot.fin_force_coef,
+            robot.fin_effective_mass, robot.fin_effective_mass * robot.fin_span**2 / 12.0,
+        ]
+    )  # fmt: skip
+
+
+# --- body terms, eq. (8) ----------------------------------------------------------------
+_TINY = 1e-300  # keeps 0/0 at rest finite without a branch: v_x v_y^2 / (|V| + tiny) -> 0
+
+
+def _body_terms_formula(vx, vy, wz, m1, m2, J3, c1, c2, c4):
+    speed = np.sqrt(vx * vx + vy * vy)
+    # |V| * alpha_eff with alpha_eff = v_x v_y / |V|^2 = sin(2 alpha)/2 (see angle_of_attack)
+    speed_alpha = vx * vy / (speed + _TINY)
+    f1 = (m2 / m1) * vy * wz - (c1 / m1) * vx * speed + (c2 / m1) * vy * speed_alpha
+    f2 = -(m1 / m2) * vx * wz - (c1 / m2) * vy * speed - (c2 / m2) * vx * speed_alpha
+    f3 = ((m1 - m2) / J3) * vx * vy - c4 * wz * np.abs(wz)
+    return f1, f2, f3
+
+
+_body_terms_kernel = numba.njit(cache=True)(_body_terms_formula)
+
+
+def angle_of_attack(vx, vy):
+    """Effective angle of attack in rad used in the body terms (8) (DESIGN.md, decision 6).
+
+    The paper's ``alpha = arctan(v_y / v_x)`` is singular at ``v_x = 0`` and jumps by pi there.
+    We use ``alpha_eff = sin(2 alpha) / 2 = v_x v_y / (v_x^2 + v_y^2)``: equal to ``arctan`` to
+    first order (``alpha - alpha_eff = 2 alpha^3 / 3 + ...``, 1 % at 7 deg), smooth everywhere
+    but the origin, where ``|V| alpha_eff`` is continuous and zero; it vanishes in pure sway
+    (a body symmetric about its xz-plane has no lift broadside) and has the same sign as the
+    paper's ``arctan(v_y/v_x)`` in backward swimming, so the lift keeps opposing side-slip.
+    Returns 0 at rest.
+    """
+    vx = np.asarray(vx, dtype=float)
+    vy = np.asarray(vy, dtype=float)
+    return vx * vy / (vx * vx + vy * vy + _TINY)
+
+
+def body_terms(vx, vy, wz, robot: RobotParams):
+    """Body terms ``f1, f2, f3`` of eq. (8), in m/s^2, m/s^2, rad/s^2.
+
+    ``vx, vy`` in m/s, ``wz`` in rad/s (scalars or arrays). The lift uses the effective angle
+    of attack of :func:`angle_of_attack`; finite everywhere, zero at rest.
+    """
+    arrays = [np.asarray(a, dtype=float) for a in (vx, vy, wz)]
+    if not all(np.all(np.isfinite(a)) for a in arrays):
+        raise ValueError("body_terms: velocities must be finite")
+    return _body_terms_formula(*arrays, robot.m1, robot.m2, robot.J3, robot.c1, robot.c2, robot.c4)
+
+
+# --- fin loads (hydrodynamic + inertial), decision 4 -------------------------------------
+@numba.njit(cache=True)
+def _poly_integrals(a, b, lo, hi):
+    """int_lo^hi (a + b r)^2 dr and int_lo^hi r (a + b r)^2 dr."""
+    d1 = hi - lo
+    d2 = hi * hi - lo * lo
+    d3 = hi**3 - lo**3
+    d4 = hi**4 - lo**4
+    return (
+        a * a * d1 + a * b * d2 + b * b * d3 / 3.0,
+        a * a * d2 / 2.0 + 2.0 * a * b * d3 / 3.0 + b * b * d4 / 4.0,
+    )
+
+
+@numba.njit(cache=True)
+def _span_integrals(a, b, span):
+    """``I0 = int_0^S w|w| dr`` and ``I1 = int_0^S r w|w| dr`` for ``w = a + b r`` (exact)."""
+    root_inside = b != 0.0 and 0.0 < -a / b < span
+    if not root_inside:
+        s = 1.0 if a + 0.5 * b * span >= 0.0 else -1.0
+        i0, i1 = _poly_integrals(a, b, 0.0, span)
+        return s * i0, s * i1
+    r0 = -a / b
+    s_lo = 1.0 if a >= 0.0 else -1.0  # sign of w on [0, r0)
+    i0a, i1a = _poly_integrals(a, b, 0.0, r0)
+    i0b, i1b = _poly_integrals(a, b, r0, span)
+    return s_lo * (i0a - i0b), s_lo * (i1a - i1b)
+
+
+@numba.njit(cache=True)
+def _fin_load(vx, vy, wz, g, gdot, gddot, sigma, P):
+    """Force (N, body frame) and moment (N m) of one fin on the body."""
+    Cp, Sp, kf, mp, Ic = P[6], P[7], P[8], P[9], P[10]
+    sg, cg = math.sin(g), math.cos(g)
+    # hydrodynamic: w = a + b r along the normal n = (sin g, -sigma cos g)
+    a = vx * sg - sigma * (vy * cg + wz * Cp * sg)
+    b = -sigma * wz - gdot
+    i0, i1 = _span_integrals(a, b, Sp)
+    fx = -kf * i0 * sg
+    fy = kf * i0 * sigma * cg
+    mz = sigma * kf * (i1 + Cp * sg * i0)
+    # inertial reaction of the fin's centre of mass c = (0, sigma Cp) + (Sp/2)(cos g, sigma sin g)
+    h = 0.5 * Sp
+    acx = h * (-gddot * sg - gdot * gdot * cg)
+    acy = sigma * h * (gddot * cg - gdot * gdot * sg)
+    fix = -mp * acx
+    fiy = -mp * acy
+    cx = h * cg
+    cy = sigma * (Cp + h * sg)
+    mz += cx * fiy - cy * fix - Ic * sigma * gddot
+    return fx + fix, fy + fiy, mz
+
+
+def fin_load(velocity, g, gdot, gddot, robot: RobotParams, side: str = "right"):
+    """One fin's load on the body in the plant (DESIGN.md, decision 4).
+
+    Parameters
+    ----------
+    velocity : (v_cx, v_cy, omega_z)
+        Body velocity in m/s, m/s, rad/s.
+    g, gdot, gddot : float
+        Fin angle (rad), rate (rad/s), acceleration (rad/s^2).
+    robot : RobotParams
+    side : {"right", "left"}
+
+    Returns
+    -------
+    (Fx, Fy, Mz) : tuple of float
+        Force in N (body frame) and moment about the centre of mass in N m: the blade-element
+        hydrodynamic load plus the fin's inertial reaction.
+    """
+    vals = [float(v) for v in (*velocity, g, gdot, gddot)]
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError("fin_load: inputs must be finite")
+    return _fin_load(*vals, side_sign(side), _pack(robot))
+
+
+# --- plant right-hand side and RK4 integration --------------------------------------------
+@numba.njit(cache=True)
+def _plant_deriv(x, tau, bR, bL, powR, powL, P, out):
+    gR, gdR, gddR = _kinematics(tau, bR[0], bR[1], bR[2], bR[3], powR)
+    gL, gdL, gddL = _kinematics(tau, bL[0], bL[1], bL[2], bL[3], powL)
+    vx, vy, wz = x[3], x[4], x[5]
+    fxR, fyR, mR = _fin_load(vx, vy, wz, gR, gdR, gddR, -1.0, P)
+    fxL, fyL, mL = _fin_load(vx, vy, wz, gL, gdL, gddL, 1.0, P)
+    f1, f2, f3 = _body_terms_kernel(vx, vy, wz, P[0], P[1], P[2], P[3], P[4], P[5])
+    c, s = math.cos(x[2]), math.sin(x[2])
+    out[0] = vx * c - vy * s
+    out[1] = vx * s + vy * c
+    out[2] = wz
+    out[3] = f1 + (fxR + fxL) / P[0]
+    out[4] = f2 + (fyR + fyL) / P[1]
+    out[5] = f3 + (mR + mL) / P[2]
+
+
+@numba.njit(cache=True)
+def _plant_beat(x0, bR, bL, P, dt_max, times, states):
+    """RK4 over one fin beat; steps aligned with both fins' stroke switches.
+
+    Writes the state after every step into ``states`` (row 0 = x0) and the beat-relative times
+    into ``times``; returns the number of rows written.
+    """
+    period = bR[2]
+    t1R = period / (bR[3] + 1.0)
+    t1L = period / (bL[3] + 1.0)
+    cuts = np.array([0.0, min(t1R, t1L), max(t1R, t1L), period])
+    x = x0.copy()
+    k1 = np.empty(6)
+    k2 = np.empty(6)
+    k3 = np.empty(6)
+    k4 = np.empty(6)
+    tmp = np.empty(6)
+    row = 0
+    times[0] = 0.0
+    states[0, :] = x
+    for seg in range(3):
+        a, b = cuts[seg], cuts[seg + 1]
+        if b - a <= 1e-12:
+            continue
+        mid = 0.5 * (a + b)
+        powR = mid < t1R
+        powL = mid < t1L
+        n = int(math.ceil((b - a) / dt_max - 1e-9))
+        h = (b - a) / n
+        for i in range(n):
+            t = a + i * h
+            _plant_deriv(x, t, bR, bL, powR, powL, P, k1)
+            for j in range(6):
+                tmp[j] = x[j] + 0.5 * h * k1[j]
+            _plant_deriv(tmp, t + 0.5 * h, bR, bL, powR, powL, P, k2)
+            for j in range(6):
+                tmp[j] = x[j] + 0.5 * h * k2[j]
+            _plant_deriv(tmp, t + 0.5 * h, bR, bL, powR, powL, P, k3)
+            for j in range(6):
+                tmp[j] = x[j] + h * k3[j]
+            _plant_deriv(tmp, t + h, bR, bL, powR, powL, P, k4)
+            for j in range(6):
+                x[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
+            row += 1
+            times[row] = a + (i + 1) * h
+            states[row, :] = x
+    return row + 1
+
+
+def _beat_vector(beat: FinBeat) -> np.ndarray:
+    return np.array([beat.gamma0, beat.gammaA, beat.period, beat.zeta])
+
+
+def plant_rhs(t, state, pair: BeatPair, robot: RobotParams) -> np.ndarray:
+    """Right-hand side of the plant, eq. (7) with the blade-element fin loads.
+
+    ``t`` in s into the beat (wrapped by the period), ``state`` as in the module docstring.
+    Returns ``dx/dt``.
+    """
+    state = np.asarray(state, dtype=float)
+    if state.shape != (6,) or not np.all(np.isfinite(state)):
+        raise ValueError("plant_rhs: state must be 6 finite numbers")
+    tau = float(t) % pair.period
+    out = np.empty(6)
+    _plant_deriv(
+        state, tau, _beat_vector(pair.right), _beat_vector(pair.left),
+        tau <= pair.right.power_time, tau <= pair.left.power_time, _pack(robot), out,
+    )  # fmt: skip
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A simulated trajectory: times ``t`` (s, shape (n,)) and states ``x`` (shape (n, 6))."""
+
+    t: np.ndarray
+    x: np.ndarray
+
+    def at(self, times) -> np.ndarray:
+        """States linearly interpolated at ``times`` (s); heading is not wrapped."""
+        times = np.asarray(times, dtype=float)
+        return np.stack([np.interp(times, self.t, self.x[:, j]) for j in range(6)], axis=-1)
+
+    @property
+    def final(self) -> np.ndarray:
+        """The last state."""
+        return self.x[-1].copy()
+
+
+def _check_state(state0) -> np.ndarray:
+    x0 = np.asarray(state0, dtype=float)
+    if x0.shape != (6,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"state0 must be 6 finite numbers (X, Y, psi, vx, vy, omega), got {state0!r}")
+    return x0
+
+
+def simulate_plant(robot: RobotParams, beats, state0, t0: float = 0.0, dt_max: float = DT_MAX) -> Trajectory:
+    """Simulate the plant (eq. 7, blade-element fins) for a sequence of fin beats.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    beats : sequence of BeatPair
+        One entry per fin-beat period, applied back to back.
+    state0 : array_like, shape (6,)
+    t0 : float
+        Start time in s.
+    dt_max : float
+        Largest RK4 step in s (steps also land on every stroke switch).
+
+    Returns
+    -------
+    Trajectory
+        Every integration step, times absolute.
+    """
+    x = _check_state(state0)
+    if not dt_max > 0:
+        raise ValueError("dt_max must be > 0 s")
+    P = _pack(robot)
+    beats = list(beats)
+    t_chunks = [np.array([t0])]
+    x_chunks = [x[None, :]]
+    t = t0
+    for k, pair in enumerate(beats):
+        if not isinstance(pair, BeatPair):
+            raise TypeError(f"beats[{k}] must be a BeatPair, got {type(pair).__name__}")
+        cap = int(math.ceil(pair.period / dt_max)) + 4
+        times = np.empty(cap)
+        states = np.empty((cap, 6))
+        n = _plant_beat(x, _beat_vector(pair.right), _beat_vector(pair.left), P, dt_max, times, states)
+        t_chunks.append(t + times[1:n])
+        x_chunks.append(states[1:n])
+        x = states[n - 1]
+        t += pair.period
+    return Trajectory(np.concatenate(t_chunks), np.concatenate(x_chunks))
+
+
+def plant_cycle_average(robot: RobotParams, pair: BeatPair, velocity, nodes: int = 64) -> np.ndarray:
+    """The plant's fin loads averaged over one beat at a fixed body velocity.
+
+    Parameters
+    ----------
+    velocity : (v_cx, v_cy, omega_z)
+        Held constant over the beat (m/s, m/s, rad/s).
+    nodes : int
+        Gauss-Legendre nodes per stroke segment.
+
+    Returns
+    -------
+    ndarray, shape (2, 3)
+        Rows right, left; columns ``F_x/m1`` (m/s^2), ``F_y/m2`` (m/s^2), ``M_z/J3`` (rad/s^2),
+        comparable with :func:`fishlab.fins.averaged_fin_forces`.
+    """
+    vx, vy, wz = (float(v) for v in velocity)
+    P = _pack(robot)
+    xg, wg = np.polynomial.legendre.leggauss(nodes)
+    out = np.zeros((2, 3))
+    for row, (beat, sigma) in enumerate(((pair.right, -1.0), (pair.left, 1.0))):
+        for power, (a, b) in ((True, (0.0, beat.power_time)), (False, (beat.power_time, beat.period))):
+            for xi, wi in zip(xg, wg, strict=True):
+                tau = 0.5 * (b - a) * xi + 0.5 * (a + b)
+                g, gd, gdd = _kinematics(tau, beat.gamma0, beat.gammaA, beat.period, beat.zeta, power)
+                load = _fin_load(vx, vy, wz, g, gd, gdd, sigma, P)
+                out[row] += 0.5 * (b - a) * wi * np.array(load)
+        out[row] /= beat.period
+    return out / np.array([robot.m1, robot.m2, robot.J3])
+
+
+# --- averaged model, eq. (10) ------------------------------------------------------------
+class Scaling(Protocol):
+    """Scaling functions ``K_fx, K_fy, K_m`` of eq. (10) for one fin's beat."""
+
+    def factors(self, beat: FinBeat, side: str) -> tuple[float, float, float]:
+        """``(K_fx, K_fy, K_m)`` for ``beat`` on ``side`` ("right" or "left")."""
+        ...
+
+
+class UnitScaling:
+    """``K_fx = K_fy = K_m = 1``: the unscaled averaged model."""
+
+    def factors(self, beat: FinBeat, side: str) -> tuple[float, float, float]:
+        """Always ``(1, 1, 1)``."""
+        return (1.0, 1.0, 1.0)
+
+    def __repr__(self) -> str:
+        return "UnitScaling()"
+
+
+def fin_inputs(pair: BeatPair, robot: RobotParams, scaling: Scaling | None = None) -> np.ndarray:
+    """Effective fin inputs ``u = (u1, u2, u3)`` of eq. (19)-(21), in m/s^2, m/s^2, rad/s^2.
+
+    ``scaling=None`` means K = 1.
+    """
+    scaling = UnitScaling() if scaling is None else scaling
+    u = np.zeros(3)
+    for beat, side in ((pair.right, "right"), (pair.left, "left")):
+        u += np.array(scaling.factors(beat, side)) * np.array(averaged_fin_forces(beat, robot, side))
+    return u
+
+
+def averaged_rhs(state, u, robot: RobotParams) -> np.ndarray:
+    """Right-hand side of the averaged model, eq. (10) in the control-affine form (22).
+
+    ``u = (u1, u2, u3)`` are the effective fin inputs (see :func:`fin_inputs`).
+    """
+    x = _check_state(state)
+    f1, f2, f3 = body_terms(x[3], x[4], x[5], robot)
+    c, s = math.cos(x[2]), math.sin(x[2])
+    return np.array([x[3] * c - x[4] * s, x[3] * s + x[4] * c, x[5], f1 + u[0], f2 + u[1], f3 + u[2]])
+
+
+@numba.njit(cache=True)
+def _averaged_span(x0, u, duration, n, P, times, states):
+    """RK4 of the averaged model with constant inputs ``u`` over ``duration`` in ``n`` steps."""
+    h = duration / n
+    x = x0.copy()
+    k = np.empty((4, 6))
+    tmp = np.empty(6)
+    times[0] = 0.0
+    states[0, :] = x
+    for i in range(n):
+        for stage in range(4):
+            if stage == 0:
+                tmp[:] = x
+            elif stage == 3:
+                tmp[:] = x + h * k[2]
+            else:
+                tmp[:] = x + 0.5 * h * k[stage - 1]
+            f1, f2, f3 = _body_terms_kernel(tmp[3], tmp[4], tmp[5], P[0], P[1], P[2], P[3], P[4], P[5])
+            c, s = math.cos(tmp[2]), math.sin(tmp[2])
+            k[stage, 0] = tmp[3] * c - tmp[4] * s
+            k[stage, 1] = tmp[3] * s + tmp[4] * c
+            k[stage, 2] = tmp[5]
+            k[stage, 3] = f1 + u[0]
+            k[stage, 4] = f2 + u[1]
+            k[stage, 5] = f3 + u[2]
+        x += h * (k[0] + 2.0 * k[1] + 2.0 * k[2] + k[3]) / 6.0
+        times[i + 1] = (i + 1) * h
+        states[i + 1, :] = x
+
+
+def simulate_averaged(
+    robot: RobotParams, beats, state0, scaling: Scaling | None = None, t0: float = 0.0, dt: float = 0.01
+) -> Trajectory:
+    """Simulate the averaged model (10) with the inputs of each beat held over its period.
+
+    ``beats`` is a sequence of :class:`BeatPair`; ``scaling=None`` means K = 1; ``dt`` is the RK4
+    step in s. Returns every step.
+    """
+    x = _check_state(state0)
+    P = _pack(robot)
+    t_chunks = [np.array([t0])]
+    x_chunks = [x[None, :]]
+    t = t0
+    for pair in beats:
+        u = fin_inputs(pair, robot, scaling)
+        n = max(1, int(math.ceil(pair.period / dt - 1e-9)))
+        times = np.empty(n + 1)
+        states = np.empty((n + 1, 6))
+        _averaged_span(x, u, pair.period, n, P, times, states)
+        t_chunks.append(t + times[1:])
+        x_chunks.append(states[1:])
+        x = states[-1]
+        t += pair.period
+    return Trajectory(np.concatenate(t_chunks), np.concatenate(x_chunks))

@@ -1,0 +1,362 @@
+"""Robot parameters (Table I) and fin-beat patterns (eq. 9), validated on construction.
+
+All quantities are SI with angles in radians. The single source of every value is
+``data/robot.toml``; :meth:`RobotParams.paper` loads it. Degrees appear only in that file
+(keys ending in ``_deg``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+__all__ = [
+    "DATA_DIR",
+    "ParameterError",
+    "RobotParams",
+    "FinBeat",
+    "data_path",
+    "load_toml_table",
+]
+
+#: The repository's ``data/`` folder, found from the package's own location (the package is
+#: installed editable, ``pip install -e .``), never from the working directory.
+DATA_DIR = Path(__file__).resolve().parent.parent / "data"
+
+
+class ParameterError(ValueError):
+    """A parameter file or value is invalid; the message names file, key and bound."""
+
+
+def data_path(name: str) -> Path:
+    """Path of a file in the package's data folder (never relative to the working directory)."""
+    return DATA_DIR / name
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def load_toml_table(path: Path, schema: dict[str, dict[str, str]]) -> dict[str, float]:
+    """Read a TOML file whose sections and keys must match ``schema`` exactly.
+
+    Parameters
+    ----------
+    path : Path
+        The TOML file.
+    schema : dict
+        ``{section: {key: field_name}}``; every key must be present and numeric, no other key
+        may appear.
+
+    Returns
+    -------
+    dict
+        ``{field_name: float}``.
+
+    Raises
+    ------
+    ParameterError
+        On a missing or unknown section or key, or a non-numeric value, naming file and key.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    out: dict[str, float] = {}
+    for section in raw:
+        if section not in schema:
+            raise ParameterError(
+                f"{path}: unknown section [{section}] (expected one of {sorted(schema)})"
+            )
+    for section, keys in schema.items():
+        if section not in raw:
+            raise ParameterError(f"{path}: missing section [{section}]")
+        table = raw[section]
+        if not isinstance(table, dict):
+            raise ParameterError(f"{path}: [{section}] must be a table")
+        for key in table:
+            if key not in keys:
+                raise ParameterError(
+                    f"{path}: [{section}] unknown key '{key}' (expected one of {sorted(keys)})"
+                )
+        for key, name in keys.items():
+            if key not in table:
+                raise ParameterError(f"{path}: [{section}] missing key '{key}'")
+            value = table[key]
+            if not _is_number(value):
+                raise ParameterError(
+                    f"{path}: [{section}] {key} = {value!r} has type {type(value).__name__}, "
+                    "expected a number"
+                )
+            out[name] = float(value)
+    return out
+
+
+# TOML (section, key) -> dataclass field; angles in degrees are converted after reading.
+_ROBOT_SCHEMA: dict[str, dict[str, str]] = {
+    "body": {
+        "length": "body_length",
+        "height": "body_height",
+        "fin_offset": "fin_offset",
+        "mass": "body_mass",
+        "inertia": "body_inertia",
+        "added_mass_x": "added_mass_x",
+        "added_mass_y": "added_mass_y",
+        "added_inertia": "added_inertia",
+        "wetted_area": "wetted_area",
+        "drag_coef": "drag_coef",
+        "lift_coef": "lift_coef",
+        "moment_coef": "moment_coef",
+    },
+    "fin": {
+        "span": "fin_span",
+        "chord": "fin_chord",
+        "mass": "fin_mass",
+        "effective_mass": "fin_effective_mass",
+        "normal_force_coef": "normal_force_coef",
+    },
+    "water": {"density": "water_density"},
+    "servo": {"angle_min_deg": "servo_min", "angle_max_deg": "servo_max"},
+    "fin_beat": {
+        "bias_deg": "gamma0",
+        "period": "period",
+        "amplitude_max_deg": "amplitude_max",
+        "zeta_min": "zeta_min",
+        "zeta_max": "zeta_max",
+    },
+}
+_DEGREE_FIELDS = ("servo_min", "servo_max", "gamma0", "amplitude_max")
+# field -> (section, key) for error messages
+_FIELD_SOURCE = {name: (sec, key) for sec, keys in _ROBOT_SCHEMA.items() for key, name in keys.items()}
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical parameters of the robot (Table I) and its fin-beat limits (section IV-B).
+
+    Attributes (SI units, radians)
+    ------------------------------
+    body_length, body_height : m, drawing only.
+    fin_offset : m, ``C_p``, centre of mass to each fin pivot.
+    body_mass : kg, ``m_b``.  body_inertia : kg m^2, ``J_bz``.
+    added_mass_x, added_mass_y : kg, ``m_ax``, ``m_ay`` (negative in Table I's convention).
+    added_inertia : kg m^2, ``J_az``.
+    wetted_area : m^2, ``S_A``.  drag_coef, lift_coef : -, ``C_D``, ``C_L``.
+    moment_coef : kg m^2, ``C_M``.
+    fin_span, fin_chord : m, ``S_p``, ``D_p``.  fin_mass, fin_effective_mass : kg, ``m_pf``, ``m_p``.
+    normal_force_coef : -, ``lambda``.  water_density : kg/m^3, ``rho``.
+    servo_min, servo_max : rad, the fin angle range the servo reaches.
+    gamma0 : rad, fin-beat bias (fixed).  period : s, ``T_p`` (fixed).
+    amplitude_max : rad, ``gamma_A,max``.  zeta_min, zeta_max : -, ``zeta_f`` bounds.
+    source : str, where the values came from (used in error messages).
+    """
+
+    body_length: float
+    body_height: float
+    fin_offset: float
+    body_mass: float
+    body_inertia: float
+    added_mass_x: float
+    added_mass_y: float
+    added_inertia: float
+    wetted_area: float
+    drag_coef: float
+    lift_coef: float
+    moment_coef: float
+    fin_span: float
+    fin_chord: float
+    fin_mass: float
+    fin_effective_mass: float
+    normal_force_coef: float
+    water_density: float
+    servo_min: float
+    servo_max: float
+    gamma0: float
+    period: float
+    amplitude_max: float
+    zeta_min: float
+    zeta_max: float
+    source: str = "<RobotParams>"
+
+    def __post_init__(self):
+        def fail(name, value, bound):
+            sec, key = _FIELD_SOURCE[name]
+            shown = math.degrees(value) if name in _DEGREE_FIELDS else value
+            raise ParameterError(f"{self.source}: [{sec}] {key} = {shown!r} {bound}")
+
+        for f in fields(self):
+            if f.name == "source":
+                continue
+            value = getattr(self, f.name)
+            if not _is_number(value) or not math.isfinite(value):
+                fail(f.name, value, "must be a finite number")
+        positive = (
+            "body_length", "body_height", "fin_offset", "body_mass", "body_inertia",
+            "wetted_area", "fin_span", "fin_chord", "fin_mass", "fin_effective_mass",
+            "normal_force_coef", "water_density", "period", "zeta_min", "zeta_max",
+        )  # fmt: skip
+        for name in positive:
+            if getattr(self, name) <= 0:
+                fail(name, getattr(self, name), "must be > 0")
+        for name in ("drag_coef", "lift_coef", "moment_coef"):
+            if getattr(self, name) < 0:
+                fail(name, getattr(self, name), "must be >= 0")
+        if self.m1 <= 0:
+            fail("added_mass_x", self.added_mass_x, f"must be < body mass {self.body_mass} (m1 > 0)")
+        if self.m2 <= 0:
+            fail("added_mass_y", self.added_mass_y, f"must be < body mass {self.body_mass} (m2 > 0)")
+        if self.J3 <= 0:
+            fail("added_inertia", self.added_inertia, f"must be < body inertia {self.body_inertia}")
+        if not 0.0 <= self.servo_min < self.servo_max <= math.pi:
+            fail("servo_max", self.servo_max, "must satisfy 0 <= angle_min_deg < angle_max_deg <= 180")
+        if not self.servo_min < self.gamma0 < self.servo_max:
+            fail("gamma0", self.gamma0, "must lie inside the servo range")
+        if not 0.0 < self.amplitude_max:
+            fail("amplitude_max", self.amplitude_max, "must be > 0")
+        if self.gamma0 - self.amplitude_max < self.servo_min - 1e-12:
+            fail("amplitude_max", self.amplitude_max,
+                 f"exceeds the servo range: bias - amplitude < angle_min_deg "
+                 f"({math.degrees(self.servo_min)} deg)")  # fmt: skip
+        if self.gamma0 + self.amplitude_max > self.servo_max + 1e-12:
+            fail("amplitude_max", self.amplitude_max,
+                 f"exceeds the servo range: bias + amplitude > angle_max_deg "
+                 f"({math.degrees(self.servo_max)} deg)")  # fmt: skip
+        if not self.zeta_min <= 1.0 <= self.zeta_max:
+            fail("zeta_min", self.zeta_min, "must satisfy 0 < zeta_min <= 1 <= zeta_max")
+
+    # --- construction -------------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path) -> RobotParams:
+        """Load and validate a robot file laid out like ``data/robot.toml``."""
+        values = load_toml_table(Path(path), _ROBOT_SCHEMA)
+        for name in _DEGREE_FIELDS:
+            values[name] = math.radians(values[name])
+        return cls(**values, source=str(path))
+
+    @classmethod
+    def paper(cls) -> RobotParams:
+        """Table I of the paper, with the section IV-B fin-beat limits (``data/robot.toml``)."""
+        return cls.from_toml(data_path("robot.toml"))
+
+    def with_values(self, **changes) -> RobotParams:
+        """A copy with some fields changed (validated again), e.g. ``drag_coef=1.2 * C_D``."""
+        return replace(self, **changes)
+
+    # --- derived quantities (eq. 7-8) ---------------------------------------------------
+    @property
+    def m1(self) -> float:
+        """``m1 = m_b - m_ax`` in kg (eq. 7)."""
+        return self.body_mass - self.added_mass_x
+
+    @property
+    def m2(self) -> float:
+        """``m2 = m_b - m_ay`` in kg (eq. 7)."""
+        return self.body_mass - self.added_mass_y
+
+    @property
+    def J3(self) -> float:
+        """``J3 = J_bz - J_az`` in kg m^2 (eq. 7)."""
+        return self.body_inertia - self.added_inertia
+
+    @property
+    def c1(self) -> float:
+        """``c1 = rho S_A C_D / 2`` in kg/m (eq. 8)."""
+        return 0.5 * self.water_density * self.wetted_area * self.drag_coef
+
+    @property
+    def c2(self) -> float:
+        """``c2 = rho S_A C_L / 2`` in kg/m (eq. 8)."""
+        return 0.5 * self.water_density * self.wetted_area * self.lift_coef
+
+    @property
+    def c4(self) -> float:
+        """``c4 = C_M / J3`` (dimensionless per rad^2; f3 gets ``-c4 omega^2 sgn(omega)``, eq. 8)."""
+        return self.moment_coef / self.J3
+
+    @property
+    def fin_force_coef(self) -> float:
+        """``rho lambda D_p / 2`` in kg/m^2: a span element's normal force per unit length is this
+        times ``w|w|`` (DESIGN.md, decision 4)."""
+        return 0.5 * self.water_density * self.normal_force_coef * self.fin_chord
+
+    def beat(self, amplitude: float, zeta: float) -> FinBeat:
+        """A fin beat with this robot's fixed bias and period."""
+        return FinBeat(self.gamma0, amplitude, self.period, zeta)
+
+    def check_beat(self, beat: FinBeat, name: str = "beat") -> None:
+        """Raise ``ParameterError`` unless ``beat`` stays within the servo range and the
+        section IV-B bounds (``0 <= gamma_A <= gamma_A,max``, ``zeta_min <= zeta <= zeta_max``)."""
+        if beat.gammaA > self.amplitude_max + 1e-12:
+            raise ParameterError(
+                f"{name}: gammaA = {math.degrees(beat.gammaA):.6g} deg exceeds "
+                f"amplitude_max_deg = {math.degrees(self.amplitude_max):.6g} deg ({self.source})"
+            )
+        lo, hi = beat.gamma0 - beat.gammaA, beat.gamma0 + beat.gammaA
+        if lo < self.servo_min - 1e-12 or hi > self.servo_max + 1e-12:
+            raise ParameterError(
+                f"{name}: fin sweeps [{math.degrees(lo):.6g}, {math.degrees(hi):.6g}] deg, outside "
+                f"the servo range [{math.degrees(self.servo_min):.6g}, "
+                f"{math.degrees(self.servo_max):.6g}] deg ({self.source})"
+            )
+        if not self.zeta_min - 1e-12 <= beat.zeta <= self.zeta_max + 1e-12:
+            raise ParameterError(
+                f"{name}: zeta = {beat.zeta:.6g} outside [zeta_min, zeta_max] = "
+                f"[{self.zeta_min:.6g}, {self.zeta_max:.6g}] ({self.source})"
+            )
+
+
+@dataclass(frozen=True)
+class FinBeat:
+    """One fin's beat pattern, eq. (9).
+
+    Attributes
+    ----------
+    gamma0 : float
+        Bias ``gamma_0`` in rad, in (0, pi).
+    gammaA : float
+        Amplitude ``gamma_A`` in rad, ``0 <= gammaA``; the fin sweeps
+        ``[gamma0 - gammaA, gamma0 + gammaA]``, which must stay in [0, pi].
+    period : float
+        Fin-beat period ``T_p`` in s, > 0.
+    zeta : float
+        Power-to-recovery ratio of angular velocities, in (0, inf): the power stroke lasts
+        ``T_p / (zeta + 1)``, the recovery ``zeta T_p / (zeta + 1)``; zeta > 1 pushes forward.
+    """
+
+    gamma0: float
+    gammaA: float
+    period: float
+    zeta: float
+
+    def __post_init__(self):
+        for name in ("gamma0", "gammaA", "period", "zeta"):
+            value = getattr(self, name)
+            if not _is_number(value) or not math.isfinite(value):
+                raise ParameterError(f"FinBeat.{name} = {value!r} must be a finite number")
+        if self.period <= 0:
+            raise ParameterError(f"FinBeat.period = {self.period!r} s must be > 0")
+        if self.zeta <= 0:
+            raise ParameterError(f"FinBeat.zeta = {self.zeta!r} must be in (0, inf)")
+        if self.gammaA < 0:
+            raise ParameterError(f"FinBeat.gammaA = {self.gammaA!r} rad must be >= 0")
+        if self.gamma0 - self.gammaA < -1e-12 or self.gamma0 + self.gammaA > math.pi + 1e-12:
+            raise ParameterError(
+                f"FinBeat: gamma0 +- gammaA = [{self.gamma0 - self.gammaA!r}, "
+                f"{self.gamma0 + self.gammaA!r}] rad must stay within [0, pi]"
+            )
+
+    @property
+    def power_time(self) -> float:
+        """Duration of the power stroke ``T_p / (zeta + 1)`` in s (eq. 9)."""
+        return self.period / (self.zeta + 1.0)
+
+    @property
+    def still(self) -> bool:
+        """True when the fin does not move (zero amplitude)."""
+        return self.gammaA == 0.0

@@ -1,0 +1,113 @@
+"""One look for every figure: :func:`use_style`, :func:`save_figure` and semantic helpers.
+
+Figures are saved as PNG and PDF into the folder named by ``FISHLAB_RESULTS`` (default:
+``results/`` at the repository root), which ``fishlab reproduce`` fills.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib as mpl
+import numpy as np
+
+from fishlab.params import DATA_DIR
+
+__all__ = [
+    "COLORS",
+    "FIGSIZE",
+    "use_style",
+    "results_dir",
+    "save_figure",
+    "new_figure",
+    "plot_reference",
+    "plot_trial",
+]
+
+#: Colours by role, used by every notebook (backstepping blue diamonds, PID red dots, as in the paper).
+COLORS = {
+    "reference": "#2ca02c",
+    "backstepping": "#1f77b4",
+    "pid": "#d62728",
+    "plant": "#444444",
+    "averaged": "#ff7f0e",
+    "identified": "#9467bd",
+    "tank": "#c8a800",
+}
+
+#: Pinned figure sizes in inches (single column, double column, tall).
+FIGSIZE = {"single": (4.8, 3.4), "double": (9.6, 3.8), "tall": (7.0, 6.0)}
+
+_STYLE = {
+    "figure.figsize": FIGSIZE["single"],
+    "figure.dpi": 110,
+    "savefig.dpi": 200,
+    "savefig.bbox": "tight",
+    "font.size": 10,
+    "axes.titlesize": 10,
+    "axes.labelsize": 10,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "legend.fontsize": 8,
+    "legend.frameon": False,
+    "lines.linewidth": 1.4,
+    "image.cmap": "viridis",
+    "pdf.fonttype": 42,
+}
+
+
+def use_style() -> None:
+    """Apply fishlab's matplotlib style (call once, in a notebook's second cell)."""
+    mpl.rcParams.update(_STYLE)
+
+
+def results_dir() -> Path:
+    """Folder figures are written to: ``$FISHLAB_RESULTS`` or ``<repository>/results``."""
+    env = os.environ.get("FISHLAB_RESULTS")
+    path = Path(env) if env else DATA_DIR.parent / "results"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def save_figure(fig, name: str) -> list[Path]:
+    """Save ``fig`` as ``<results>/figures/<name>.png`` and ``.pdf``; returns both paths.
+
+    ``name`` is a bare file stem such as ``"fig05_position_error"``.
+    """
+    if not name or "/" in name or "\\" in name or name.startswith("."):
+        raise ValueError(f"save_figure: name must be a bare file stem, got {name!r}")
+    folder = results_dir() / "figures"
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = [folder / f"{name}.png", folder / f"{name}.pdf"]
+    for path in paths:
+        fig.savefig(path, metadata={"CreationDate": None} if path.suffix == ".pdf" else None)
+    return paths
+
+
+def new_figure(kind: str = "single", nrows: int = 1, ncols: int = 1, **kwargs):
+    """``plt.subplots`` with a pinned size from :data:`FIGSIZE` and constrained layout."""
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(nrows, ncols, figsize=FIGSIZE[kind], layout="constrained", **kwargs)
+
+
+def plot_reference(ax, X, Y, label: str = "reference", **kwargs):
+    """Reference path (m) in the reference colour, with its start as a circle (Fig. 4)."""
+    line = ax.plot(X, Y, color=COLORS["reference"], label=label, **kwargs)[0]
+    ax.plot(X[0], Y[0], "o", color=COLORS["reference"], mfc="none", ms=8)
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    ax.set_aspect("equal")
+    return line
+
+
+def plot_trial(ax, X, Y, role: str = "backstepping", label: str | None = None, **kwargs):
+    """A trial's path (m) in its role's colour with a diamond at the start (Fig. 4)."""
+    color = COLORS[role]
+    line = ax.plot(X, Y, color=color, label=label or role, **kwargs)[0]
+    ax.plot(np.asarray(X)[0], np.asarray(Y)[0], "D", color=color, ms=6)
+    ax.set_aspect("equal")
+    return line

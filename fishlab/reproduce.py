@@ -1,0 +1,120 @@
+"""``fishlab reproduce``: execute every notebook headless, in order, into ``results/``.
+
+Writes the executed notebooks to ``results/notebooks/``, the figures (PNG and PDF) to
+``results/figures/`` (each notebook saves its own through :func:`fishlab.plotting.save_figure`),
+and ``results/summary.md``: Table I with the derived model constants, then every table the
+notebooks wrote into ``results/tables/`` (in file-name order).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+from fishlab.params import DATA_DIR, RobotParams
+
+__all__ = ["NOTEBOOK_DIR", "notebooks", "table1_markdown", "write_summary", "reproduce"]
+
+NOTEBOOK_DIR = DATA_DIR.parent / "notebooks"
+
+
+def notebooks() -> list[Path]:
+    """The ordered notebooks ``notebooks/NN_*.ipynb``."""
+    return sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
+
+
+def table1_markdown(robot: RobotParams | None = None) -> str:
+    """Table I (as loaded from ``data/robot.toml``) and the derived constants of eq. (7)-(8)."""
+    r = RobotParams.paper() if robot is None else robot
+    rows = [
+        ("Body length", r.body_length, "m"),
+        ("Body height", r.body_height, "m"),
+        ("Fin offset C_p (\"body width\")", r.fin_offset, "m"),
+        ("Mass m_b", r.body_mass, "kg"),
+        ("Inertia J_bz", r.body_inertia, "kg m^2"),
+        ("-m_ax", -r.added_mass_x, "kg"),
+        ("-m_ay", -r.added_mass_y, "kg"),
+        ("-J_az", -r.added_inertia, "kg m^2 (paper prints kg/m^2)"),
+        ("Wetted surface area S_A", r.wetted_area, "m^2"),
+        ("Drag coef. C_D", r.drag_coef, "-"),
+        ("Lift coef. C_L", r.lift_coef, "-"),
+        ("Moment coef. C_M", r.moment_coef, "kg m^2 (paper prints kg/m^2)"),
+        ("Fin length S_p", r.fin_span, "m"),
+        ("Fin height D_p", r.fin_chord, "m"),
+        ("Fin mass m_pf", r.fin_mass, "kg"),
+        ("Effective mass m_p", r.fin_effective_mass, "kg"),
+        ("Water density rho", r.water_density, "kg/m^3"),
+        ("lambda", r.normal_force_coef, "-"),
+    ]
+    derived = [
+        ("m1 = m_b - m_ax", r.m1, "kg"),
+        ("m2 = m_b - m_ay", r.m2, "kg"),
+        ("J3 = J_bz - J_az", r.J3, "kg m^2"),
+        ("c1 = rho S_A C_D / 2", r.c1, "kg/m"),
+        ("c2 = rho S_A C_L / 2", r.c2, "kg/m"),
+        ("c4 = C_M / J3", r.c4, "-"),
+        ("gamma_0 (chosen, DESIGN.md decision 5)", math.degrees(r.gamma0), "deg"),
+        ("T_p", r.period, "s"),
+        ("gamma_A range", f"[0, {math.degrees(r.amplitude_max):g}]", "deg"),
+        ("zeta_f range", f"[{r.zeta_min:.4g}, {r.zeta_max:g}]", "-"),
+    ]
+    lines = ["## Table I: model parameters (data/robot.toml)", "", "| parameter | value | unit |",
+             "|---|---|---|"]  # fmt: skip
+    lines += [f"| {n} | {v:.6g} | {u} |" for n, v, u in rows]
+    lines += ["", "### Derived (eq. 7-8) and fixed fin-beat parameters", "", "| quantity | value | unit |",
+              "|---|---|---|"]  # fmt: skip
+    lines += [f"| {n} | {v if isinstance(v, str) else format(v, '.6g')} | {u} |" for n, v, u in derived]
+    return "\n".join(lines) + "\n"
+
+
+def write_summary(results: Path, timings: dict[str, float]) -> Path:
+    """Write ``results/summary.md`` from Table I and ``results/tables/*.md``."""
+    parts = ["# fishlab reproduction summary", "", table1_markdown()]
+    for table in sorted((results / "tables").glob("*.md")):
+        parts.append(table.read_text())
+    if timings:
+        parts += ["## Notebook run times", "", "| notebook | seconds |", "|---|---|"]
+        parts += [f"| {name} | {sec:.1f} |" for name, sec in timings.items()]
+        parts.append("")
+    out = results / "summary.md"
+    out.write_text("\n".join(parts))
+    return out
+
+
+def reproduce(results: Path | None = None, only: list[str] | None = None, timeout: int = 1800) -> Path:
+    """Execute the notebooks (all, or those whose names contain one of ``only``) into ``results``.
+
+    Returns the path of ``summary.md``. Raises ``RuntimeError`` naming the notebook whose cell
+    failed; the partially executed notebook is still written for inspection.
+    """
+    import nbformat
+    from nbclient import NotebookClient
+    from nbclient.exceptions import CellExecutionError
+    from tqdm.auto import tqdm
+
+    results = Path(results) if results else DATA_DIR.parent / "results"
+    (results / "notebooks").mkdir(parents=True, exist_ok=True)
+    (results / "tables").mkdir(parents=True, exist_ok=True)
+    os.environ["FISHLAB_RESULTS"] = str(results.resolve())
+    todo = [nb for nb in notebooks() if not only or any(key in nb.name for key in only)]
+    if not todo:
+        raise RuntimeError(f"no notebook matches {only!r} in {NOTEBOOK_DIR}")
+    timings: dict[str, float] = {}
+    bar = tqdm(todo, desc="notebooks", unit="nb")
+    for path in bar:
+        bar.set_postfix_str(path.name)
+        nb = nbformat.read(path, as_version=4)
+        client = NotebookClient(
+            nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOK_DIR)}}
+        )
+        start = time.perf_counter()
+        try:
+            client.execute()
+        except CellExecutionError as exc:
+            nbformat.write(nb, results / "notebooks" / path.name)
+            raise RuntimeError(f"{path.name} failed:\n{exc}") from None
+        timings[path.name] = time.perf_counter() - start
+        nbformat.write(nb, results / "notebooks" / path.name)
+    return write_summary(results, timings)
