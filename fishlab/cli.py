@@ -7,7 +7,7 @@ import math
 import sys
 import time
 
-__all__ = ["main", "build_parser"]
+__all__ = ["build_parser", "main"]
 
 
 def _reproduce(args) -> int:
@@ -39,7 +39,7 @@ def _simulate(args) -> int:
     left = robot.beat(math.radians(args.amp_left_deg), args.zeta)
     for beat, name in ((right, "--amp-right-deg"), (left, "--amp-left-deg")):
         robot.check_beat(beat, name)
-    beats = [BeatPair(right, left)] * int(math.ceil(args.duration / robot.period))
+    beats = [BeatPair(right, left)] * math.ceil(args.duration / robot.period)
     start = time.perf_counter()
     traj = simulate_plant(robot, beats, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     elapsed = time.perf_counter() - start

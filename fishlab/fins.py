@@ -17,11 +17,11 @@ from scipy.special import j1
 from fishlab.params import FinBeat, ParameterError, RobotParams
 
 __all__ = [
-    "fin_angle",
-    "fin_rate",
-    "fin_acceleration",
     "averaged_fin_forces",
     "averaged_fin_forces_array",
+    "fin_acceleration",
+    "fin_angle",
+    "fin_rate",
     "side_sign",
 ]
 
@@ -123,7 +123,12 @@ def averaged_fin_forces_array(gamma0, gammaA, period, zeta, robot: RobotParams, 
         Accelerations: ``f_hxR / m1`` in m/s^2, ``f_hyR / m2`` in m/s^2, ``tau_hR / J3`` in rad/s^2.
     """
     g0, gA, Tp, z = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (gamma0, gammaA, period, zeta)))
-    if not (np.all(np.isfinite(g0)) and np.all(np.isfinite(gA)) and np.all(np.isfinite(Tp)) and np.all(np.isfinite(z))):
+    if not (
+        np.all(np.isfinite(g0))
+        and np.all(np.isfinite(gA))
+        and np.all(np.isfinite(Tp))
+        and np.all(np.isfinite(z))
+    ):
         raise ValueError("averaged_fin_forces: fin parameters must be finite (got NaN or inf)")
     if np.any(Tp <= 0):
         raise ValueError("averaged_fin_forces: period must be > 0 s")
@@ -145,7 +150,10 @@ def averaged_fin_forces_array(gamma0, gammaA, period, zeta, robot: RobotParams, 
             Dp * lam * Sp**3 * pi2 * rho * g0 * gA**2 * (-4.0 * g0**2 - 3.0 * (-8.0 + gA**2)) * (-1.0 + z**2)
         ) / (288.0 * z * Tp**2)  # eq. (11) times m1
         force_y = (
-            -(gA**2) * Sp * pi2 / (96.0 * Tp**2 * z)
+            -(gA**2)
+            * Sp
+            * pi2
+            / (96.0 * Tp**2 * z)
             * (
                 4.0 * Dp * g0**2 * lam * Sp**2 * rho * (-1.0 + z**2)
                 + Dp * (-8.0 + gA**2) * lam * Sp**2 * rho * (-1.0 + z**2)

@@ -33,20 +33,20 @@ from fishlab.fins import _kinematics, averaged_fin_forces, side_sign
 from fishlab.params import FinBeat, ParameterError, RobotParams
 
 __all__ = [
+    "DT_MAX",
     "BeatPair",
     "Scaling",
+    "Trajectory",
     "UnitScaling",
     "angle_of_attack",
-    "body_terms",
-    "fin_load",
-    "plant_rhs",
-    "plant_cycle_average",
-    "fin_inputs",
     "averaged_rhs",
-    "Trajectory",
-    "simulate_plant",
+    "body_terms",
+    "fin_inputs",
+    "fin_load",
+    "plant_cycle_average",
+    "plant_rhs",
     "simulate_averaged",
-    "DT_MAX",
+    "simulate_plant",
 ]
 
 #: Largest RK4 step of the plant integrator in s (steps are also aligned with stroke switches).
@@ -258,7 +258,7 @@ def _plant_beat(x0, bR, bL, P, dt_max, times, states):
         mid = 0.5 * (a + b)
         powR = mid < t1R
         powL = mid < t1L
-        n = int(math.ceil((b - a) / dt_max - 1e-9))
+        n = math.ceil((b - a) / dt_max - 1e-9)
         h = (b - a) / n
         for i in range(n):
             t = a + i * h
@@ -357,7 +357,7 @@ def simulate_plant(robot: RobotParams, beats, state0, t0: float = 0.0, dt_max: f
     for k, pair in enumerate(beats):
         if not isinstance(pair, BeatPair):
             raise TypeError(f"beats[{k}] must be a BeatPair, got {type(pair).__name__}")
-        cap = int(math.ceil(pair.period / dt_max)) + 4
+        cap = math.ceil(pair.period / dt_max) + 4
         times = np.empty(cap)
         states = np.empty((cap, 6))
         n = _plant_beat(x, _beat_vector(pair.right), _beat_vector(pair.left), P, dt_max, times, states)
@@ -487,7 +487,7 @@ def simulate_averaged(
     t = t0
     for pair in beats:
         u = fin_inputs(pair, robot, scaling)
-        n = max(1, int(math.ceil(pair.period / dt - 1e-9)))
+        n = max(1, math.ceil(pair.period / dt - 1e-9))
         times = np.empty(n + 1)
         states = np.empty((n + 1, 6))
         _averaged_span(x, u, pair.period, n, P, times, states)

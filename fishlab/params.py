@@ -14,9 +14,9 @@ from pathlib import Path
 
 __all__ = [
     "DATA_DIR",
+    "FinBeat",
     "ParameterError",
     "RobotParams",
-    "FinBeat",
     "data_path",
     "load_toml_table",
 ]
@@ -71,9 +71,7 @@ def load_toml_table(path: Path, schema: dict[str, dict[str, str]]) -> dict[str, 
     out: dict[str, float] = {}
     for section in raw:
         if section not in schema:
-            raise ParameterError(
-                f"{path}: unknown section [{section}] (expected one of {sorted(schema)})"
-            )
+            raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(schema)})")
     for section, keys in schema.items():
         if section not in raw:
             raise ParameterError(f"{path}: missing section [{section}]")

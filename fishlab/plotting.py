@@ -17,12 +17,12 @@ from fishlab.params import DATA_DIR
 __all__ = [
     "COLORS",
     "FIGSIZE",
-    "use_style",
-    "results_dir",
-    "save_figure",
     "new_figure",
     "plot_reference",
     "plot_trial",
+    "results_dir",
+    "save_figure",
+    "use_style",
 ]
 
 #: Colours by role, used by every notebook (backstepping blue diamonds, PID red dots, as in the paper).

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fishlab.params import DATA_DIR, RobotParams
 
-__all__ = ["NOTEBOOK_DIR", "notebooks", "table1_markdown", "write_summary", "reproduce"]
+__all__ = ["NOTEBOOK_DIR", "notebooks", "reproduce", "table1_markdown", "write_summary"]
 
 NOTEBOOK_DIR = DATA_DIR.parent / "notebooks"
 
@@ -31,7 +31,7 @@ def table1_markdown(robot: RobotParams | None = None) -> str:
     rows = [
         ("Body length", r.body_length, "m"),
         ("Body height", r.body_height, "m"),
-        ("Fin offset C_p (\"body width\")", r.fin_offset, "m"),
+        ('Fin offset C_p ("body width")', r.fin_offset, "m"),
         ("Mass m_b", r.body_mass, "kg"),
         ("Inertia J_bz", r.body_inertia, "kg m^2"),
         ("-m_ax", -r.added_mass_x, "kg"),

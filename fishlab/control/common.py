@@ -12,7 +12,7 @@ from fishlab.model import BeatPair
 from fishlab.params import ParameterError, RobotParams
 from fishlab.reference import ReferenceSample
 
-__all__ = ["FinCommand", "Controller"]
+__all__ = ["Controller", "FinCommand"]
 
 
 @dataclass(frozen=True)

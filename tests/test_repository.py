@@ -1,0 +1,73 @@
+"""Repository hygiene: dependency lists agree, notebooks are stripped, ruff is clean."""
+
+import shutil
+import subprocess
+import tomllib
+from pathlib import Path
+
+import nbformat
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _pyproject_requirements() -> set[str]:
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    reqs = set(project["dependencies"])
+    for extra in project["optional-dependencies"].values():
+        reqs |= set(extra)
+    return reqs
+
+
+def _environment_requirements() -> set[str]:
+    reqs, in_pip = set(), False
+    for line in (ROOT / "environment.yml").read_text().splitlines():
+        stripped = line.strip()
+        if stripped == "- pip:":
+            in_pip = True
+            continue
+        if in_pip and stripped.startswith("- ") and stripped != "- -e .":
+            reqs.add(stripped[2:].strip())
+    return reqs
+
+
+def test_environment_yml_matches_pyproject():
+    assert _environment_requirements() == _pyproject_requirements()
+
+
+def test_notebooks_are_committed_without_outputs():
+    notebooks = sorted((ROOT / "notebooks").glob("*.ipynb"))
+    for path in notebooks:
+        nb = nbformat.read(path, as_version=4)
+        for cell in nb.cells:
+            if cell.cell_type == "code":
+                assert cell.outputs == [], f"{path.name}: outputs committed (run nbstripout)"
+                assert cell.execution_count is None, f"{path.name}: execution count committed"
+
+
+def test_notebooks_start_with_title_and_style():
+    for path in sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb")):
+        nb = nbformat.read(path, as_version=4)
+        assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.lstrip().startswith("#"), path.name
+        assert "use_style()" in nb.cells[1].source, f"{path.name}: second cell must call use_style()"
+
+
+@pytest.mark.skipif(shutil.which("ruff") is None, reason="ruff is installed by the dev extra")
+def test_ruff_clean():
+    result = subprocess.run(["ruff", "check", "."], cwd=ROOT, capture_output=True, text=True)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+def _readme_commands() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    return [line.strip() for line in text.splitlines() if line.strip().startswith("python -m pip install")]
+
+
+def test_readme_has_exactly_two_commands_and_ci_runs_the_test_one():
+    commands = _readme_commands()
+    assert len(commands) == 2, commands
+    setup_and_reproduce, setup_and_test = commands
+    assert setup_and_reproduce.endswith("fishlab reproduce")
+    assert setup_and_test.endswith("python -m pytest")
+    ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
+    assert setup_and_test in ci
