@@ -290,9 +290,7 @@ def plant_rhs(t, state, pair: BeatPair, robot: RobotParams) -> np.ndarray:
     ``t`` in s into the beat (wrapped by the period), ``state`` as in the module docstring.
     Returns ``dx/dt``.
     """
-    state = np.asarray(state, dtype=float)
-    if state.shape != (6,) or not np.all(np.isfinite(state)):
-        raise ValueError("plant_rhs: state must be 6 finite numbers")
+    state = _check_state(state)
     tau = float(t) % pair.period
     out = np.empty(6)
     _plant_deriv(
@@ -320,11 +318,15 @@ class Trajectory:
         return self.x[-1].copy()
 
 
+def _check_finite(values, size: int, what: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be {size} finite numbers, got {values!r}")
+    return arr
+
+
 def _check_state(state0) -> np.ndarray:
-    x0 = np.asarray(state0, dtype=float)
-    if x0.shape != (6,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"state0 must be 6 finite numbers (X, Y, psi, vx, vy, omega), got {state0!r}")
-    return x0
+    return _check_finite(state0, 6, "state (X, Y, psi, v_cx, v_cy, omega_z)")
 
 
 def simulate_plant(robot: RobotParams, beats, state0, t0: float = 0.0, dt_max: float = DT_MAX) -> Trajectory:
@@ -347,6 +349,8 @@ def simulate_plant(robot: RobotParams, beats, state0, t0: float = 0.0, dt_max: f
         Every integration step, times absolute.
     """
     x = _check_state(state0)
+    if not math.isfinite(t0):
+        raise ValueError(f"simulate_plant: t0 = {t0!r} must be finite")
     if not dt_max > 0:
         raise ValueError("dt_max must be > 0 s")
     P = _pack(robot)
@@ -384,7 +388,9 @@ def plant_cycle_average(robot: RobotParams, pair: BeatPair, velocity, nodes: int
         Rows right, left; columns ``F_x/m1`` (m/s^2), ``F_y/m2`` (m/s^2), ``M_z/J3`` (rad/s^2),
         comparable with :func:`fishlab.fins.averaged_fin_forces`.
     """
-    vx, vy, wz = (float(v) for v in velocity)
+    vx, vy, wz = _check_finite(velocity, 3, "plant_cycle_average: velocity")
+    if nodes < 2:
+        raise ValueError(f"plant_cycle_average: nodes = {nodes} must be >= 2")
     P = _pack(robot)
     xg, wg = np.polynomial.legendre.leggauss(nodes)
     out = np.zeros((2, 3))
@@ -437,6 +443,7 @@ def averaged_rhs(state, u, robot: RobotParams) -> np.ndarray:
     ``u = (u1, u2, u3)`` are the effective fin inputs (see :func:`fin_inputs`).
     """
     x = _check_state(state)
+    u = _check_finite(u, 3, "averaged_rhs: u = (u1, u2, u3)")
     f1, f2, f3 = body_terms(x[3], x[4], x[5], robot)
     c, s = math.cos(x[2]), math.sin(x[2])
     return np.array([x[3] * c - x[4] * s, x[3] * s + x[4] * c, x[5], f1 + u[0], f2 + u[1], f3 + u[2]])
@@ -481,6 +488,8 @@ def simulate_averaged(
     step in s. Returns every step.
     """
     x = _check_state(state0)
+    if not dt > 0:
+        raise ValueError(f"simulate_averaged: dt = {dt!r} s must be > 0")
     P = _pack(robot)
     t_chunks = [np.array([t0])]
     x_chunks = [x[None, :]]

@@ -199,3 +199,18 @@ def test_averaged_simulation_matches_adaptive_reference(robot):
     u = fin_inputs(pair, robot)
     sol = solve_ivp(lambda t, s: averaged_rhs(s, u, robot), (0, 20), x0, rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(traj.final, sol.y[:, -1], rtol=1e-7, atol=1e-9)
+
+
+def test_bad_input_raises_value_error(robot):
+    pair = BeatPair.still(robot)
+    nan = float("nan")
+    with pytest.raises(ValueError, match="finite"):
+        plant_cycle_average(robot, pair, (nan, 0.0, 0.0))
+    with pytest.raises(ValueError, match="finite"):
+        averaged_rhs(np.zeros(6), (0.0, nan, 0.0), robot)
+    with pytest.raises(ValueError, match="finite"):
+        plant_rhs(0.0, [0, 0, 0, 0, 0, nan], pair, robot)
+    with pytest.raises(ValueError, match="dt"):
+        simulate_averaged(robot, [pair], np.zeros(6), dt=0.0)
+    with pytest.raises(ValueError, match="finite"):
+        fin_load((0.0, 0.0, 0.0), nan, 0.0, 0.0, robot)
