@@ -1,0 +1,595 @@
+"""Backstepping outer loop with the auxiliary system for input mismatch (section III-B, eq. 14-38).
+
+The controller computes nominal inputs ``v = (v1, v2, v3)`` (eq. 36) from the tracking error
+(eq. 14-15), the measured body velocities and the auxiliary states ``lambda_1..lambda_6``
+(eq. 23); the inner loop (:func:`fishlab.control.allocation.allocate`, eq. 39) turns ``v`` into
+feasible fin-beat parameters whose realised inputs ``u`` generally differ from ``v``; the
+difference ``u - v`` drives the auxiliary system.
+
+Erratum (DESIGN.md): the printed (37a) and (37b) are incomplete. Here Gamma is the one for which
+``dV2/dt`` equals (35) exactly (derived in SymPy in :mod:`fishlab.control.derivation` and
+notebook 04)::
+
+    Gamma_1 = (37a) - zeta_1 dlambda_1 - zeta_2 lambda_2 - K_Xe dXbar_e - K_1 Zbar_1
+    Gamma_2 = (37b) - zeta_3 dlambda_3 - zeta_4 lambda_4 - K_Ye dYbar_e - K_2 Zbar_2
+    Gamma_3 = (37c)
+
+with ``dlambda_1 = -zeta_1 lambda_1 + lambda_2`` etc. from (23) and the error rates from (18).
+The realised inputs ``u`` cancel out of ``dV2/dt`` identically (that is what the ``u - v``
+terms of (23) are for), so (35) holds whatever the inner loop achieves.
+
+Units: errors in m, m, rad; velocities in m/s, m/s, rad/s; inputs ``u, v`` are accelerations
+(m/s^2, m/s^2, rad/s^2) as in (19)-(22); gains in 1/s.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm
+
+from fishlab.control.common import FinCommand
+from fishlab.model import averaged_rhs, body_terms
+from fishlab.params import ParameterError, RobotParams, data_path, load_toml_table
+from fishlab.reference import ReferenceSample
+
+__all__ = [
+    "Backstepping",
+    "BacksteppingGains",
+    "BacksteppingRecord",
+    "ClosedLoopResult",
+    "GainCondition",
+    "auxiliary_rhs",
+    "box_saturation",
+    "propagate_auxiliary",
+    "simulate_closed_loop",
+    "tracking_error",
+    "twist_reference",
+    "wrap_angle",
+]
+
+_GAIN_SCHEMA: dict[str, dict[str, str]] = {
+    "outer": {k: k for k in ("K_Xe", "K_Ye", "K_psie", "K1", "K2", "K3")},
+    "auxiliary": {f"zeta_{i}": f"zeta{i}" for i in range(1, 7)},
+}
+_GAIN_SOURCE = {name: (sec, key) for sec, keys in _GAIN_SCHEMA.items() for key, name in keys.items()}
+
+
+# --- gains ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GainCondition:
+    """One stability condition below eq. (38): ``value > bound``."""
+
+    name: str
+    value: float
+    bound: float
+
+    @property
+    def satisfied(self) -> bool:
+        """True when ``value > bound`` strictly."""
+        return self.value > self.bound
+
+    @property
+    def margin(self) -> float:
+        """``value - bound``."""
+        return self.value - self.bound
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """Backstepping and auxiliary-system gains (section IV-B), all in 1/s and > 0.
+
+    ``K_Xe, K_Ye, K_psie``: modified tracking-error gains (29)-(31); ``K1, K2, K3``: virtual-input
+    error gains (35); ``zeta1..zeta6``: auxiliary-system decay rates (23).
+    """
+
+    K_Xe: float
+    K_Ye: float
+    K_psie: float
+    K1: float
+    K2: float
+    K3: float
+    zeta1: float
+    zeta2: float
+    zeta3: float
+    zeta4: float
+    zeta5: float
+    zeta6: float
+    source: str = field(default="<constructor>", compare=False)
+
+    def __post_init__(self):
+        for f in fields(self):
+            if f.name == "source":
+                continue
+            value = getattr(self, f.name)
+            if self.source != "<constructor>":
+                sec, key = _GAIN_SOURCE[f.name]
+                where = f"{self.source}: [{sec}] {key}"
+            else:
+                where = f"BacksteppingGains.{f.name}"
+            if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
+                raise ParameterError(f"{where} = {value!r} must be a finite number")
+            if value <= 0:
+                raise ParameterError(f"{where} = {value!r} must be > 0 (gains are positive, eq. 23-38)")
+
+    @classmethod
+    def from_toml(cls, path) -> BacksteppingGains:
+        """Load gains from a TOML file with sections ``[outer]`` and ``[auxiliary]``."""
+        values = load_toml_table(Path(path), _GAIN_SCHEMA)
+        return cls(**values, source=str(path))
+
+    @classmethod
+    def paper(cls) -> BacksteppingGains:
+        """The paper's gains (section IV-B) from ``data/backstepping.toml``."""
+        return cls.from_toml(data_path("backstepping.toml"))
+
+    def gain_conditions(self) -> list[GainCondition]:
+        """The sufficient conditions below eq. (38) for ``dV2/dt < 0`` away from the origin.
+
+        ``K_Xe, K_Ye, K_psie > 0`` and ``K1 > 1/(4 K_Xe)``, ``K2 > 1/(4 K_Ye)``,
+        ``K3 > 1/(4 K_psie)``.
+        """
+        return [
+            GainCondition("K_Xe > 0", self.K_Xe, 0.0),
+            GainCondition("K_Ye > 0", self.K_Ye, 0.0),
+            GainCondition("K_psie > 0", self.K_psie, 0.0),
+            GainCondition("K1 > 1/(4 K_Xe)", self.K1, 1.0 / (4.0 * self.K_Xe)),
+            GainCondition("K2 > 1/(4 K_Ye)", self.K2, 1.0 / (4.0 * self.K_Ye)),
+            GainCondition("K3 > 1/(4 K_psie)", self.K3, 1.0 / (4.0 * self.K_psie)),
+        ]
+
+    def satisfies_conditions(self) -> bool:
+        """True when every condition of :meth:`gain_conditions` holds."""
+        return all(c.satisfied for c in self.gain_conditions())
+
+    @property
+    def zetas(self) -> np.ndarray:
+        """``(zeta1, ..., zeta6)`` in 1/s."""
+        return np.array([self.zeta1, self.zeta2, self.zeta3, self.zeta4, self.zeta5, self.zeta6])
+
+
+# --- error model, eq. (14)-(15), and auxiliary system, eq. (23) ------------------------------
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle in rad to ``(-pi, pi]``."""
+    if not math.isfinite(angle):
+        raise ValueError(f"wrap_angle: angle must be finite, got {angle!r}")
+    out = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if out <= -math.pi else out
+
+
+def _finite_vector(x, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have {n} entries, got shape {np.shape(x)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a}")
+    return a
+
+
+def tracking_error(state, X_r: float, Y_r: float, psi_r: float) -> np.ndarray:
+    """Body-frame tracking error ``(X_e, Y_e, psi_e)``, eq. (14)-(15), in m, m, rad.
+
+    ``state = (X, Y, psi, ...)`` (m, m, rad; extra entries ignored); ``psi_e`` is wrapped to
+    ``(-pi, pi]``.
+    """
+    s = np.asarray(state, dtype=float).reshape(-1)
+    if s.size < 3 or not np.all(np.isfinite(s[:3])) or not all(map(math.isfinite, (X_r, Y_r, psi_r))):
+        raise ValueError("tracking_error: state and reference pose must be finite")
+    dX, dY = s[0] - X_r, s[1] - Y_r
+    c, sn = math.cos(s[2]), math.sin(s[2])
+    return np.array([c * dX + sn * dY, -sn * dX + c * dY, wrap_angle(s[2] - psi_r)])
+
+
+def auxiliary_rhs(aux, du, X_e: float, Y_e: float, zetas) -> np.ndarray:
+    """Right-hand side of the auxiliary system (23).
+
+    ``aux = (lambda_1..lambda_6)``, ``du = u - v`` (m/s^2, m/s^2, rad/s^2), ``X_e, Y_e`` in m,
+    ``zetas = (zeta_1..zeta_6)`` in 1/s.
+    """
+    lam = np.asarray(aux, dtype=float)
+    z = np.asarray(zetas, dtype=float)
+    d1, d2, d3 = du
+    return np.array(
+        [
+            -z[0] * lam[0] + lam[1],
+            -z[1] * lam[1] + d1 + Y_e * d3,
+            -z[2] * lam[2] + lam[3],
+            -z[3] * lam[3] + d2 - X_e * d3,
+            -z[4] * lam[4] + lam[5],
+            -z[5] * lam[5] + d3,
+        ]
+    )
+
+
+def propagate_auxiliary(aux, du, X_e: float, Y_e: float, zetas, duration: float) -> np.ndarray:
+    """Exact solution of the auxiliary system (23) over ``duration`` s with ``du``, ``X_e``, ``Y_e``
+    held constant (zero-order hold over one control sample).
+
+    (23) is then linear with constant forcing; the solution is ``expm`` of the 7x7 augmented
+    matrix (no special case when ``zeta_1 = zeta_2`` or ``zeta_5 = zeta_6``).
+    """
+    if not (math.isfinite(duration) and duration >= 0):
+        raise ValueError(f"propagate_auxiliary: duration must be >= 0 s, got {duration!r}")
+    lam = _finite_vector(aux, 6, "aux")
+    d = _finite_vector(du, 3, "du")
+    z = np.asarray(zetas, dtype=float)
+    A = np.zeros((7, 7))
+    for i in range(6):
+        A[i, i] = -z[i]
+    A[0, 1] = A[2, 3] = A[4, 5] = 1.0
+    A[1, 6] = d[0] + Y_e * d[2]
+    A[3, 6] = d[1] - X_e * d[2]
+    A[5, 6] = d[2]
+    out = expm(A * duration) @ np.append(lam, 1.0)
+    return out[:6]
+
+
+# --- diagnostics ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BacksteppingRecord:
+    """One control step's diagnostics.
+
+    ``t`` s; ``error = (X_e, Y_e, psi_e)``; ``v`` nominal and ``u`` realised inputs
+    (m/s^2, m/s^2, rad/s^2); ``aux`` the auxiliary states used at ``t`` and ``aux_next`` those at
+    ``t + t_s``; ``modified = (Xbar_e, Ybar_e, psibar_e)`` (24); ``Z = (Zbar_1, Zbar_2, Zbar_3)``
+    (26)-(28); ``V2`` the Lyapunov function (33); ``cost`` the allocation cost (39);
+    ``allocation_time`` and ``solve_time`` in s (allocation alone, whole step).
+    """
+
+    t: float
+    error: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    aux: np.ndarray
+    aux_next: np.ndarray
+    modified: np.ndarray
+    Z: np.ndarray
+    V2: float
+    cost: float
+    allocation_time: float
+    solve_time: float
+
+
+# --- the controller -------------------------------------------------------------------------
+class Backstepping:
+    """Dual-loop controller: backstepping outer loop (eq. 36) with the auxiliary system (23), and
+    the fin-parameter allocation (39) as inner loop.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    gains : BacksteppingGains, optional
+        ``None`` means :meth:`BacksteppingGains.paper`.
+    scaling : Scaling, optional
+        Passed to the allocator (``None``: K = 1).
+    solver : str
+        Passed to the allocator (``"fast"`` or ``"ga"``).
+    sample_time : float
+        ``t_s`` in s (the paper's 1 s): the auxiliary system is integrated over ``[t, t + t_s]``.
+    allocator : callable, optional
+        ``allocator(v, robot, scaling=..., solver=...) -> Allocation`` (attributes ``gamma_AR,
+        gamma_AL, zeta_f, cost, u, solve_time``); ``None`` means
+        :func:`fishlab.control.allocation.allocate`.
+    """
+
+    def __init__(
+        self,
+        robot: RobotParams,
+        gains: BacksteppingGains | None = None,
+        scaling=None,
+        solver: str = "fast",
+        sample_time: float = 1.0,
+        allocator: Callable | None = None,
+    ):
+        if not isinstance(robot, RobotParams):
+            raise ValueError("Backstepping: robot must be a RobotParams")
+        if not (isinstance(sample_time, int | float) and math.isfinite(sample_time) and sample_time > 0):
+            raise ValueError(f"Backstepping: sample_time must be > 0 s, got {sample_time!r}")
+        self.robot = robot
+        self.gains = BacksteppingGains.paper() if gains is None else gains
+        if not isinstance(self.gains, BacksteppingGains):
+            raise ValueError("Backstepping: gains must be a BacksteppingGains")
+        self.scaling = scaling
+        self.solver = solver
+        self.sample_time = float(sample_time)
+        self._allocator = allocator
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Auxiliary states to zero; clear ``solve_times`` and ``history``."""
+        self.aux = np.zeros(6)
+        self.solve_times: list[float] = []
+        self.history: list[BacksteppingRecord] = []
+
+    @property
+    def allocator(self) -> Callable:
+        """The inner-loop allocator in use."""
+        if self._allocator is None:
+            from fishlab.control.allocation import allocate
+
+            self._allocator = allocate
+        return self._allocator
+
+    # -- eq. (14)-(15) ---------------------------------------------------------------------
+    def error(self, measured_state, reference_sample: ReferenceSample) -> np.ndarray:
+        """``(X_e, Y_e, psi_e)`` of eq. (14)-(15) in m, m, rad; ``psi_e`` wrapped to (-pi, pi]."""
+        r = reference_sample
+        return tracking_error(measured_state, r.X_r, r.Y_r, r.psi_r)
+
+    # -- eq. (24)-(31) ---------------------------------------------------------------------
+    def _terms(self, error, velocity, aux, reference):
+        Xe, Ye, pe = _finite_vector(error, 3, "error")
+        vx, vy, wz = _finite_vector(velocity, 3, "velocity")
+        l1, l2, l3, l4, l5, l6 = _finite_vector(aux, 6, "aux")
+        Vr, dVr, pbr, dpbr, wr, dwr = _finite_vector(reference, 6, "reference")
+        g = self.gains
+        c, s = math.cos(pe - pbr), math.sin(pe - pbr)
+        # error rates from (18); auxiliary rates (23) without the u - v forcing (it cancels)
+        dXe = vx - Vr * c + wz * Ye
+        dYe = vy + Vr * s - wz * Xe
+        dpe = wz - wr
+        dl1, dl3, dl5 = -g.zeta1 * l1 + l2, -g.zeta3 * l3 + l4, -g.zeta5 * l5 + l6
+        Xb, Yb, Pb = Xe - l1, Ye - l3, pe - l5  # (24)
+        ad1 = Vr * c - wz * Ye - g.zeta1 * l1 - g.K_Xe * Xb  # (29)
+        ad2 = -Vr * s + wz * Xe - g.zeta3 * l3 - g.K_Ye * Yb  # (30)
+        ad3 = wr - g.zeta5 * l5 - g.K_psie * Pb  # (31)
+        Z1, Z2, Z3 = vx - ad1 - l2, vy - ad2 - l4, wz - ad3 - l6  # (26)-(28)
+        return locals()
+
+    def modified_errors(self, error, velocity, aux, reference) -> tuple[np.ndarray, np.ndarray]:
+        """``((Xbar_e, Ybar_e, psibar_e), (Zbar_1, Zbar_2, Zbar_3))`` of eq. (24) and (26)-(31)."""
+        k = self._terms(error, velocity, aux, reference)
+        return np.array([k["Xb"], k["Yb"], k["Pb"]]), np.array([k["Z1"], k["Z2"], k["Z3"]])
+
+    def lyapunov(self, error, velocity, aux, reference) -> float:
+        """``V2`` of eq. (33): ``(Xbar^2 + Ybar^2 + psibar^2 + Z1^2 + Z2^2 + Z3^2) / 2``."""
+        e, Z = self.modified_errors(error, velocity, aux, reference)
+        return 0.5 * float(e @ e + Z @ Z)
+
+    def lyapunov_rate_target(self, error, velocity, aux, reference) -> float:
+        """Right-hand side of eq. (35) (what ``dV2/dt`` equals under the nominal inputs)."""
+        g = self.gains
+        (Xb, Yb, Pb), (Z1, Z2, Z3) = self.modified_errors(error, velocity, aux, reference)
+        return float(
+            -g.K_Xe * Xb**2 - g.K_Ye * Yb**2 - g.K_psie * Pb**2 + Xb * Z1 + Yb * Z2 + Pb * Z3
+            - g.K1 * Z1**2 - g.K2 * Z2**2 - g.K3 * Z3**2
+        )  # fmt: skip
+
+    # -- eq. (36)-(37), corrected ----------------------------------------------------------
+    def gamma(self, error, velocity, aux, reference) -> np.ndarray:
+        """``(Gamma_1, Gamma_2, Gamma_3)`` of eq. (36), derived so that ``dV2/dt`` equals (35).
+
+        The printed (37a), (37b) plus the missing terms ``-zeta_1 dlambda_1 - zeta_2 lambda_2
+        - K_Xe dXbar_e - K_1 Zbar_1`` (and the analogous ones); (37c) as printed.
+        m/s^2, m/s^2, rad/s^2.
+        """
+        k = self._terms(error, velocity, aux, reference)
+        g = self.gains
+        f1, f2, f3 = (float(a) for a in body_terms(k["vx"], k["vy"], k["wz"], self.robot))
+        Xe, Ye, wz, Vr, c, s = k["Xe"], k["Ye"], k["wz"], k["Vr"], k["c"], k["s"]
+        rel = k["dpe"] - k["dpbr"]
+        G1 = (
+            -f1 - f3 * Ye + k["dVr"] * c - Vr * s * rel - wz * k["dYe"]  # (37a) as printed
+            - g.zeta1 * k["dl1"] - g.zeta2 * k["l2"] - g.K_Xe * (k["dXe"] - k["dl1"]) - g.K1 * k["Z1"]
+        )  # fmt: skip
+        G2 = (
+            -f2 + f3 * Xe - k["dVr"] * s + wz * k["dXe"] - Vr * c * rel  # (37b) as printed
+            - g.zeta3 * k["dl3"] - g.zeta4 * k["l4"] - g.K_Ye * (k["dYe"] - k["dl3"]) - g.K2 * k["Z2"]
+        )  # fmt: skip
+        G3 = (
+            -f3 + k["dwr"] - g.zeta5 * k["dl5"] - g.zeta6 * k["l6"]
+            - g.K_psie * (k["dpe"] - k["dl5"]) - g.K3 * k["Z3"]
+        )  # fmt: skip (37c)
+        return np.array([G1, G2, G3])
+
+    def nominal_inputs(self, error, velocity, aux, reference) -> np.ndarray:
+        """Nominal inputs ``(v1, v2, v3)`` of eq. (36) in m/s^2, m/s^2, rad/s^2.
+
+        Parameters
+        ----------
+        error : ``(X_e, Y_e, psi_e)`` in m, m, rad.
+        velocity : ``(v_cx, v_cy, omega_z)`` in m/s, m/s, rad/s.
+        aux : ``(lambda_1, ..., lambda_6)``.
+        reference : ``(V_r, dV_r, psibar_r, dpsibar_r, omega_r, domega_r)``
+            (:meth:`ReferenceSample.controller_tuple`).
+
+        Raises
+        ------
+        ValueError
+            On non-finite input, or when the result overflows (states beyond ~1e100).
+        """
+        G1, G2, G3 = self.gamma(error, velocity, aux, reference)
+        Xe, Ye = float(error[0]), float(error[1])
+        v = np.array([G1 - Ye * G3, G2 + Xe * G3, G3])  # inverse of the matrix in (36)
+        if not np.all(np.isfinite(v)):
+            raise ValueError("nominal_inputs: result overflowed; the state is far outside any physical range")
+        return v
+
+    # -- one control step --------------------------------------------------------------------
+    def step(self, t: float, measured_state, reference: ReferenceSample) -> FinCommand:
+        """One control sample: error (14), nominal inputs (36), allocation (39), auxiliary update.
+
+        The auxiliary system (23) is integrated exactly over ``[t, t + sample_time]`` with
+        ``u - v``, ``X_e`` and ``Y_e`` held at their values at ``t`` (the fin command is held over
+        the sample, too). ``measured_state = (X, Y, psi, v_cx, v_cy, omega_z)``. Appends the
+        step's wall time (s) to ``solve_times`` and a :class:`BacksteppingRecord` to ``history``.
+        """
+        start = time.perf_counter()
+        if not math.isfinite(t):
+            raise ValueError("step: t must be finite")
+        x = _finite_vector(measured_state, 6, "measured_state")
+        if not isinstance(reference, ReferenceSample):
+            raise ValueError("step: reference must be a ReferenceSample")
+        err = self.error(x, reference)
+        ref = reference.controller_tuple()
+        aux = self.aux.copy()
+        v = self.nominal_inputs(err, x[3:], aux, ref)
+        alloc = self.allocator(v, self.robot, scaling=self.scaling, solver=self.solver)
+        u = _finite_vector(alloc.u, 3, "allocation u")
+        aux_next = propagate_auxiliary(aux, u - v, err[0], err[1], self.gains.zetas, self.sample_time)
+        modified, Z = self.modified_errors(err, x[3:], aux, ref)
+        command = FinCommand(float(alloc.gamma_AR), float(alloc.gamma_AL), float(alloc.zeta_f), 0.0)
+        self.aux = aux_next
+        elapsed = time.perf_counter() - start
+        self.solve_times.append(elapsed)
+        self.history.append(
+            BacksteppingRecord(
+                t=float(t), error=err, v=v, u=u, aux=aux, aux_next=aux_next.copy(), modified=modified, Z=Z,
+                V2=0.5 * float(modified @ modified + Z @ Z), cost=float(alloc.cost),
+                allocation_time=float(getattr(alloc, "solve_time", float("nan"))), solve_time=elapsed,
+            )
+        )  # fmt: skip
+        return FinCommand(command.gamma_AR, command.gamma_AL, command.zeta, elapsed)
+
+    def history_arrays(self) -> dict[str, np.ndarray]:
+        """``history`` stacked into arrays keyed by the :class:`BacksteppingRecord` field names."""
+        if not self.history:
+            raise ValueError("history_arrays: no step recorded yet")
+        names = [f.name for f in fields(BacksteppingRecord)]
+        return {name: np.array([getattr(r, name) for r in self.history]) for name in names}
+
+
+# --- closed-loop simulation of the averaged model (notebook 04) ------------------------------
+def box_saturation(u_max) -> Callable[[np.ndarray], np.ndarray]:
+    """A stand-in inner loop: clip each input to ``[-u_max_i, u_max_i]`` (m/s^2, m/s^2, rad/s^2)."""
+    bound = _finite_vector(u_max, 3, "u_max")
+    if np.any(bound <= 0):
+        raise ValueError("box_saturation: bounds must be > 0")
+    return lambda v: np.clip(v, -bound, bound)
+
+
+def twist_reference(segments: Sequence[tuple[float, float, float]], psi0: float, start=(0.0, 0.0)):
+    """Reference robot driven by piecewise-constant body velocities (section IV-B form), exact.
+
+    ``segments = [(t_start, u_r, omega_r), ...]`` (s, m/s, rad/s; first ``t_start`` is 0, sorted);
+    ``v_r = 0``. Returns ``sample(t) -> ReferenceSample`` with ``V_r = |u_r|``, four-quadrant
+    ``psibar_r = atan2(0, u_r)`` (pi when backward, erratum) and zero ``dV_r, dpsibar_r,
+    domega_r`` (the steps in ``u_r, omega_r`` are not differentiated).
+
+    A local stand-in for :func:`fishlab.reference.piecewise_reference`, used by notebook 04 and
+    tests so they do not depend on that module.
+    """
+    seg = [tuple(float(a) for a in s) for s in segments]
+    if not seg or seg[0][0] != 0.0 or any(b[0] <= a[0] for a, b in itertools.pairwise(seg)):
+        raise ValueError("twist_reference: segments must start at t = 0 and be strictly increasing")
+    if not all(math.isfinite(a) for s in seg for a in s) or not math.isfinite(psi0):
+        raise ValueError("twist_reference: values must be finite")
+    poses = [(float(start[0]), float(start[1]), float(psi0))]
+    for (t0, u, w), (t1, _, _) in itertools.pairwise(seg):
+        poses.append(_advance(poses[-1], u, w, t1 - t0))
+
+    def sample(t: float) -> ReferenceSample:
+        if not (math.isfinite(t) and t >= 0):
+            raise ValueError(f"twist_reference: t must be >= 0 s, got {t!r}")
+        i = max(j for j, s in enumerate(seg) if s[0] <= t)
+        t0, u, w = seg[i]
+        X, Y, psi = _advance(poses[i], u, w, t - t0)
+        return ReferenceSample(
+            t=t, X_r=X, Y_r=Y, psi_r=psi, u_r=u, v_r=0.0, omega_r=w, V_r=abs(u), dV_r=0.0,
+            psibar_r=math.atan2(0.0, u), dpsibar_r=0.0, domega_r=0.0,
+        )  # fmt: skip
+
+    return sample
+
+
+def _advance(pose, u, w, tau):
+    X, Y, psi = pose
+    if abs(w * tau) < 1e-9:
+        return (X + u * tau * math.cos(psi), Y + u * tau * math.sin(psi), psi + w * tau)
+    return (
+        X + (u / w) * (math.sin(psi + w * tau) - math.sin(psi)),
+        Y - (u / w) * (math.cos(psi + w * tau) - math.cos(psi)),
+        psi + w * tau,
+    )
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Averaged-model closed loop: ``t`` (n,), ``x`` (n, 6) states, ``aux`` (n, 6), ``error``
+    (n, 3), ``modified`` (n, 3), ``Z`` (n, 3), ``v``, ``u`` (n, 3) inputs, ``V2`` (n,)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    aux: np.ndarray
+    error: np.ndarray
+    modified: np.ndarray
+    Z: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    V2: np.ndarray
+
+
+def simulate_closed_loop(
+    controller: Backstepping,
+    reference: Callable[[float], ReferenceSample],
+    state0,
+    duration: float,
+    realise: Callable[[np.ndarray], np.ndarray] | None = None,
+    dt: float = 0.01,
+    continuous: bool = True,
+) -> ClosedLoopResult:
+    """Simulate the averaged model (10) in closed loop with the outer loop, RK4 with step ``dt``.
+
+    ``realise(v) -> u`` is the inner loop's stand-in (``None``: ``u = v``). ``continuous=True``:
+    ``v`` is re-evaluated at every RK4 stage and the auxiliary system (23) integrated with the
+    plant (the setting of the Lyapunov analysis, where ``dV2/dt`` equals (35)).
+    ``continuous=False``: ``v, u`` are held over each ``controller.sample_time`` and the auxiliary
+    system (23) integrated with ``u - v``, ``X_e``, ``Y_e`` held at the sample's values, as in
+    :meth:`Backstepping.step`. Starts from and leaves ``controller.aux``.
+    """
+    if not (math.isfinite(duration) and duration > 0 and math.isfinite(dt) and dt > 0):
+        raise ValueError("simulate_closed_loop: duration and dt must be > 0")
+    realise = (lambda v: v) if realise is None else realise
+    robot, z = controller.robot, controller.gains.zetas
+    n = math.ceil(duration / dt - 1e-9)
+    x = np.concatenate([_finite_vector(state0, 6, "state0"), controller.aux])
+    rows = []
+
+    def evaluate(t, y):
+        r = reference(t)
+        e = tracking_error(y[:3], r.X_r, r.Y_r, r.psi_r)
+        ref = r.controller_tuple()
+        return e, ref, controller.nominal_inputs(e, y[3:6], y[6:], ref)
+
+    def inputs(t, y, held):
+        """(v, u, X_e, Y_e) driving the plant and (23): live, or held over the sample."""
+        if held is not None:
+            return held
+        e, _, v = evaluate(t, y)
+        return v, np.asarray(realise(v), dtype=float), e[0], e[1]
+
+    def rhs(t, y, held):
+        v, u, Xe, Ye = inputs(t, y, held)
+        return np.concatenate([averaged_rhs(y[:6], u, robot), auxiliary_rhs(y[6:], u - v, Xe, Ye, z)])
+
+    held = None
+    next_sample = 0.0
+    for i in range(n + 1):
+        t = i * dt
+        if not continuous and t >= next_sample - 1e-9:
+            held = inputs(t, x, None)
+            next_sample += controller.sample_time
+        e, ref, _ = evaluate(t, x)
+        v, u, _, _ = inputs(t, x, held)
+        mod, Z = controller.modified_errors(e, x[3:6], x[6:], ref)
+        rows.append((t, x.copy(), e, mod, Z, v, u, 0.5 * float(mod @ mod + Z @ Z)))
+        if i == n:
+            break
+        k1 = rhs(t, x, held)
+        k2 = rhs(t + dt / 2, x + dt / 2 * k1, held)
+        k3 = rhs(t + dt / 2, x + dt / 2 * k2, held)
+        k4 = rhs(t + dt, x + dt * k3, held)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    controller.aux = x[6:].copy()
+    arr = [np.array(c) for c in zip(*rows, strict=True)]
+    return ClosedLoopResult(
+        t=arr[0], x=arr[1][:, :6], aux=arr[1][:, 6:], error=arr[2], modified=arr[3], Z=arr[4],
+        v=arr[5], u=arr[6], V2=arr[7],
+    )  # fmt: skip

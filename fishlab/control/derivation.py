@@ -1,0 +1,192 @@
+"""SymPy derivation of the backstepping controller (section III, eq. 14-38), used by notebook 04.
+
+:func:`error_model` derives (16)-(18) from (14)-(15) and the kinematics (7).
+:func:`derive` builds the auxiliary system (23), the modified errors and virtual inputs (24)-(31),
+the Lyapunov functions (24), (33), and solves ``dZbar_i/dt = -K_i Zbar_i`` for the nominal inputs,
+which is what makes ``dV2/dt`` equal (35); it also holds the printed Gamma (37a)-(37c) and the
+terms DESIGN.md says (37a), (37b) miss, so the notebook can compare them.
+
+Time derivatives along trajectories are taken with :func:`total_derivative` (chain rule with the
+rates of (18), (22) and (23)); ``f1, f2, f3`` are plain symbols (their derivatives never appear).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import sympy as sp
+
+__all__ = ["Derivation", "ErrorModel", "error_model", "derive", "total_derivative", "nominal_inputs_function"]
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """Eq. (14)-(18): ``e`` (14) in terms of time functions, its derivative ``de_dt`` after
+    substituting the kinematics, the matrix form ``eq16`` and the printed ``eq18`` (first three
+    rows), all as 3x1 matrices, plus the substitutions used."""
+
+    e: sp.Matrix
+    de_dt: sp.Matrix
+    eq16: sp.Matrix
+    eq18: sp.Matrix
+    t: sp.Symbol
+
+
+def error_model() -> ErrorModel:
+    """Derive (16)-(18) from (14)-(15) with the kinematics of (7) for robot and reference robot.
+
+    The reference robot moves with body velocities ``(u_r, v_r, omega_r)``; (18) is written with
+    ``u_r = V_r cos(psibar_r)``, ``v_r = V_r sin(psibar_r)`` (the four-quadrant angle, erratum).
+    """
+    t = sp.Symbol("t", real=True)
+    X, Y, psi, Xr, Yr, psir = (sp.Function(n, real=True)(t) for n in ("X", "Y", "psi", "X_r", "Y_r", "psi_r"))
+    vx, vy, wz, Vr, pbr, wr = sp.symbols("v_cx v_cy omega_z V_r psibar_r omega_r", real=True)
+    ur, vr = Vr * sp.cos(pbr), Vr * sp.sin(pbr)
+    R = sp.Matrix([[sp.cos(psi), sp.sin(psi), 0], [-sp.sin(psi), sp.cos(psi), 0], [0, 0, 1]])  # (15)
+    F, T = sp.Matrix([X, Y, psi]), sp.Matrix([Xr, Yr, psir])
+    e = R * (F - T)  # (14)
+    kin = {
+        X.diff(t): vx * sp.cos(psi) - vy * sp.sin(psi), Y.diff(t): vx * sp.sin(psi) + vy * sp.cos(psi),
+        psi.diff(t): wz, Xr.diff(t): ur * sp.cos(psir) - vr * sp.sin(psir),
+        Yr.diff(t): ur * sp.sin(psir) + vr * sp.cos(psir), psir.diff(t): wr,
+    }  # fmt: skip  (7) for both robots
+    de = e.diff(t).subs(kin)
+    S = sp.Matrix([[0, wz, 0], [-wz, 0, 0], [0, 0, 0]])  # (17)
+    eq16 = (S * R * (F - T) + R * (F.diff(t) - T.diff(t))).subs(kin)
+    Xe, Ye, pe = e[0], e[1], psi - psir
+    eq18 = sp.Matrix([vx - Vr * sp.cos(pe - pbr) + wz * Ye, vy + Vr * sp.sin(pe - pbr) - wz * Xe, wz - wr])
+    return ErrorModel(e=e, de_dt=de, eq16=eq16, eq18=eq18, t=t)
+
+
+def total_derivative(expr, rates: dict) -> sp.Expr:
+    """``d expr / dt`` along trajectories: ``sum(d expr/d s * rates[s])`` over the state symbols."""
+    return sp.expand(sum(sp.diff(expr, s) * r for s, r in rates.items()))
+
+
+@dataclass(frozen=True)
+class Derivation:
+    """Symbols and expressions of eq. (23)-(38). ``sym`` maps names to SymPy symbols; every other
+    field is an expression (or a 3-tuple of them) in those symbols."""
+
+    sym: dict
+    rates: dict
+    modified: tuple  # (Xbar_e, Ybar_e, psibar_e), eq. (24)
+    alpha_d: tuple  # eq. (29)-(31)
+    Z: tuple  # eq. (26)-(28)
+    V1: sp.Expr  # eq. (24)
+    V2: sp.Expr  # eq. (33)
+    dV1: sp.Expr
+    eq25: sp.Expr
+    eq32: sp.Expr
+    eq35: sp.Expr
+    v: tuple  # derived nominal inputs (36)
+    gamma: tuple  # derived Gamma
+    gamma_printed: tuple  # (37a)-(37c) as printed
+    missing_design: tuple  # what DESIGN.md says (37a), (37b) miss (third entry 0)
+
+    def dV2(self, v) -> sp.Expr:
+        """``dV2/dt`` with nominal inputs ``v`` (3 expressions) and the realised ``u`` symbolic."""
+        s = self.sym
+        sub = {s["v1"]: v[0], s["v2"]: v[1], s["v3"]: v[2]}
+        return sp.expand(total_derivative(self.V2, self.rates).subs(sub))
+
+    def inputs_from_gamma(self, gamma) -> tuple:
+        """``v = M^{-1} Gamma`` with ``M = [[1, 0, Y_e], [0, 1, -X_e], [0, 0, 1]]``, eq. (36)."""
+        return tuple(sp.expand(a) for a in self.matrix.inv() * sp.Matrix(gamma))
+
+    @property
+    def matrix(self) -> sp.Matrix:
+        """The matrix of eq. (36)."""
+        s = self.sym
+        return sp.Matrix([[1, 0, s["Y_e"]], [0, 1, -s["X_e"]], [0, 0, 1]])
+
+
+@lru_cache(maxsize=1)
+def derive() -> Derivation:
+    """Derive (23)-(38) symbolically and solve ``dZbar_i/dt = -K_i Zbar_i`` for ``v``."""
+    names = (
+        "X_e Y_e psi_e v_cx v_cy omega_z lambda_1:7 V_r dV_r psibar_r dpsibar_r omega_r domega_r "
+        "u1:4 v1:4 f1:4 K_Xe K_Ye K_psie K1:4 zeta_1:7"
+    )
+    flat = sp.symbols(names, real=True)
+    sym = {str(a): a for a in flat}
+    g = sym.__getitem__
+    Xe, Ye, pe, vx, vy, wz = (g(n) for n in ("X_e", "Y_e", "psi_e", "v_cx", "v_cy", "omega_z"))
+    l1, l2, l3, l4, l5, l6 = (g(f"lambda_{i}") for i in range(1, 7))
+    z1, z2, z3, z4, z5, z6 = (g(f"zeta_{i}") for i in range(1, 7))
+    Vr, dVr, pbr, dpbr, wr, dwr = (g(n) for n in "V_r dV_r psibar_r dpsibar_r omega_r domega_r".split())
+    u1, u2, u3, v1, v2, v3, f1, f2, f3 = (g(n) for n in "u1 u2 u3 v1 v2 v3 f1 f2 f3".split())
+    KX, KY, KP, K1, K2, K3 = (g(n) for n in ("K_Xe", "K_Ye", "K_psie", "K1", "K2", "K3"))
+    c, s = sp.cos(pe - pbr), sp.sin(pe - pbr)
+    rates = {
+        Xe: vx - Vr * c + wz * Ye, Ye: vy + Vr * s - wz * Xe, pe: wz - wr,  # (18)
+        vx: f1 + u1, vy: f2 + u2, wz: f3 + u3,  # (22)
+        l1: -z1 * l1 + l2, l2: -z2 * l2 + (u1 - v1) + Ye * (u3 - v3),  # (23)
+        l3: -z3 * l3 + l4, l4: -z4 * l4 + (u2 - v2) - Xe * (u3 - v3),
+        l5: -z5 * l5 + l6, l6: -z6 * l6 + (u3 - v3),
+        Vr: dVr, pbr: dpbr, wr: dwr,
+    }  # fmt: skip
+    Xb, Yb, Pb = Xe - l1, Ye - l3, pe - l5  # (24)
+    V1 = (Xb**2 + Yb**2 + Pb**2) / 2
+    dV1 = total_derivative(V1, rates)
+    eq25 = sp.expand(
+        Xb * (vx - Vr * c + wz * Ye + z1 * l1 - l2)
+        + Yb * (vy + Vr * s - wz * Xe + z3 * l3 - l4)
+        + Pb * (wz - wr + z5 * l5 - l6)
+    )
+    ad = (Vr * c - wz * Ye - z1 * l1 - KX * Xb, -Vr * s + wz * Xe - z3 * l3 - KY * Yb, wr - z5 * l5 - KP * Pb)
+    Z = (vx - ad[0] - l2, vy - ad[1] - l4, wz - ad[2] - l6)  # (26)-(28)
+    eq32 = sp.expand(Xb * (Z[0] - KX * Xb) + Yb * (Z[1] - KY * Yb) + Pb * (Z[2] - KP * Pb))
+    V2 = V1 + (Z[0] ** 2 + Z[1] ** 2 + Z[2] ** 2) / 2  # (33)
+    eq35 = sp.expand(
+        -KX * Xb**2 - KY * Yb**2 - KP * Pb**2 + Xb * Z[0] + Yb * Z[1] + Pb * Z[2]
+        - K1 * Z[0] ** 2 - K2 * Z[1] ** 2 - K3 * Z[2] ** 2
+    )  # fmt: skip
+    conditions = [total_derivative(Zi, rates) + Ki * Zi for Zi, Ki in zip(Z, (K1, K2, K3), strict=True)]
+    sol = sp.solve(conditions, [v1, v2, v3], dict=True)[0]
+    v = tuple(sp.expand(sol[a]) for a in (v1, v2, v3))
+    M = sp.Matrix([[1, 0, Ye], [0, 1, -Xe], [0, 0, 1]])
+    gamma = tuple(sp.expand(a) for a in M * sp.Matrix(v))
+    dYe, dXe, dpe = rates[Ye], rates[Xe], rates[pe]
+    gamma_printed = (
+        -f1 - f3 * Ye + dVr * c - Vr * s * (dpe - dpbr) - wz * dYe,  # (37a)
+        -f2 + f3 * Xe - dVr * s + wz * dXe - Vr * c * (dpe - dpbr),  # (37b)
+        -f3 + dwr - z5 * (-z5 * l5 + l6) - z6 * l6 - KP * total_derivative(Pb, rates) - K3 * Z[2],  # (37c)
+    )
+    missing_design = (
+        -z1 * (-z1 * l1 + l2) - z2 * l2 - KX * total_derivative(Xb, rates) - K1 * Z[0],
+        -z3 * (-z3 * l3 + l4) - z4 * l4 - KY * total_derivative(Yb, rates) - K2 * Z[1],
+        sp.Integer(0),
+    )
+    return Derivation(
+        sym=sym, rates=rates, modified=(Xb, Yb, Pb), alpha_d=ad, Z=Z, V1=V1, V2=V2, dV1=dV1,
+        eq25=eq25, eq32=eq32, eq35=eq35, v=v, gamma=gamma,
+        gamma_printed=tuple(sp.expand(a) for a in gamma_printed),
+        missing_design=tuple(sp.expand(a) for a in missing_design),
+    )  # fmt: skip
+
+
+@lru_cache(maxsize=1)
+def nominal_inputs_function():
+    """The derived ``v`` of :func:`derive`, lambdified with NumPy.
+
+    Returns ``fun(error, velocity, aux, reference, f, gains) -> ndarray (3,)`` with ``f = (f1, f2,
+    f3)`` (from :func:`fishlab.model.body_terms`) and ``gains = (K_Xe, K_Ye, K_psie, K1, K2, K3,
+    zeta_1..zeta_6)``; the other arguments as in :meth:`fishlab.control.Backstepping.nominal_inputs`.
+    """
+    d = derive()
+    s = d.sym
+    order = (
+        ["X_e", "Y_e", "psi_e", "v_cx", "v_cy", "omega_z"] + [f"lambda_{i}" for i in range(1, 7)]
+        + ["V_r", "dV_r", "psibar_r", "dpsibar_r", "omega_r", "domega_r", "f1", "f2", "f3"]
+        + ["K_Xe", "K_Ye", "K_psie", "K1", "K2", "K3"] + [f"zeta_{i}" for i in range(1, 7)]
+    )  # fmt: skip
+    fun = sp.lambdify([s[n] for n in order], list(d.v), modules="numpy")
+
+    def nominal(error, velocity, aux, reference, f, gains):
+        args = [*error, *velocity, *aux, *reference, *f, *gains]
+        return np.array(fun(*(float(a) for a in args)), dtype=float)
+
+    return nominal
