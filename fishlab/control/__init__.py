@@ -4,6 +4,8 @@ Both implement :class:`fishlab.control.common.Controller`:
 ``step(t, measured_state, reference) -> FinCommand``.
 """
 
+from fishlab.control.backstepping import Backstepping, BacksteppingGains
 from fishlab.control.common import Controller, FinCommand
+from fishlab.control.pid import PID, PIDGains
 
-__all__ = ["Controller", "FinCommand"]
+__all__ = ["Backstepping", "BacksteppingGains", "Controller", "FinCommand"]
