@@ -8,4 +8,4 @@ from fishlab.control.backstepping import Backstepping, BacksteppingGains
 from fishlab.control.common import Controller, FinCommand
 from fishlab.control.pid import PID, PIDGains
 
-__all__ = ["Backstepping", "BacksteppingGains", "Controller", "FinCommand"]
+__all__ = ["Backstepping", "BacksteppingGains", "Controller", "FinCommand", "PID", "PIDGains"]
