@@ -1,0 +1,104 @@
+"""Tracking metrics as the paper defines them (section IV-B, Figs. 5-8).
+
+* position error ``e_p(t) = ||(X, Y) - (X_r, Y_r)||`` in m (Fig. 5), orientation error
+  ``e_psi(t) = |wrap(psi - psi_r)|`` in rad (Fig. 6);
+* error scores: the time average of each error with its standard deviation over time (Fig. 7);
+* control effort: the integrals over time of the right and left fin amplitudes, summed (Fig. 8),
+  in rad s;
+* solve time: the median wall-clock time of a control step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "METRIC_KEYS",
+    "wrap_angle",
+    "position_error",
+    "orientation_error",
+    "error_score",
+    "control_effort",
+    "steady_state_mean",
+]
+
+#: The keys of :meth:`fishlab.sim.Trial.metrics` and of each controller's entry in
+#: :meth:`fishlab.sim.Experiment.summary` (DESIGN.md, public API).
+METRIC_KEYS = (
+    "position_error_m",
+    "position_error_std_m",
+    "orientation_error_deg",
+    "orientation_error_std_deg",
+    "effort",
+    "solve_time_s",
+)
+
+
+def _finite(a, name) -> np.ndarray:
+    arr = np.asarray(a, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite")
+    return arr
+
+
+def wrap_angle(angle):
+    """Angles in rad wrapped to ``[-pi, pi)``."""
+    return (np.asarray(angle, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def position_error(xy, xy_ref) -> np.ndarray:
+    """Distance in m between positions ``xy`` (..., 2) and reference points ``xy_ref`` (..., 2)."""
+    xy = _finite(xy, "xy")
+    xy_ref = _finite(xy_ref, "xy_ref")
+    if xy.shape != xy_ref.shape or xy.shape[-1] != 2:
+        raise ValueError(f"position_error: shapes {xy.shape} and {xy_ref.shape} must match, last axis 2")
+    return np.hypot(xy[..., 0] - xy_ref[..., 0], xy[..., 1] - xy_ref[..., 1])
+
+
+def orientation_error(psi, psi_ref) -> np.ndarray:
+    """``|wrap(psi - psi_ref)|`` in rad, in ``[0, pi]`` (headings in rad, any branch)."""
+    psi = _finite(psi, "psi")
+    psi_ref = _finite(psi_ref, "psi_ref")
+    return np.abs(wrap_angle(psi - psi_ref))
+
+
+def error_score(error) -> tuple[float, float]:
+    """``(mean, std)`` over time of an error sampled on a uniform time grid (Fig. 7)."""
+    e = _finite(error, "error")
+    if e.ndim != 1 or e.size == 0:
+        raise ValueError("error_score: need a non-empty 1-D error series")
+    return float(e.mean()), float(e.std())
+
+
+def control_effort(beat_start, beat_period, amplitude_right, amplitude_left, t_end: float,
+                   t_start: float = 0.0) -> float:  # fmt: skip
+    """``int (gamma_AR + gamma_AL) dt`` over ``[t_start, t_end]`` in rad s (Fig. 8).
+
+    The amplitudes are piecewise constant, one value per executed fin beat (start ``beat_start``
+    s, length ``beat_period`` s); beats straddling the window count by their overlap.
+    """
+    starts = _finite(beat_start, "beat_start")
+    periods = _finite(beat_period, "beat_period") * np.ones_like(starts)
+    aR = _finite(amplitude_right, "amplitude_right")
+    aL = _finite(amplitude_left, "amplitude_left")
+    if not (starts.shape == aR.shape == aL.shape) or starts.ndim != 1:
+        raise ValueError("control_effort: beat arrays must be 1-D and of equal length")
+    if np.any(periods <= 0) or np.any(aR < 0) or np.any(aL < 0):
+        raise ValueError("control_effort: periods must be > 0 and amplitudes >= 0")
+    if not t_end > t_start:
+        raise ValueError(f"control_effort: t_end = {t_end} must exceed t_start = {t_start}")
+    overlap = np.clip(np.minimum(starts + periods, t_end) - np.maximum(starts, t_start), 0.0, None)
+    return float(np.sum((aR + aL) * overlap))
+
+
+def steady_state_mean(t, error, window: float) -> float:
+    """Mean of ``error`` over the last ``window`` s of the uniform time grid ``t`` (s)."""
+    t = _finite(t, "t")
+    e = _finite(error, "error")
+    if t.shape != e.shape or t.ndim != 1 or t.size == 0:
+        raise ValueError("steady_state_mean: t and error must be equal-length 1-D arrays")
+    if not window > 0:
+        raise ValueError(f"steady_state_mean: window must be > 0 s, got {window}")
+    return float(e[t >= t[-1] - window].mean())
