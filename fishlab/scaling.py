@@ -1,0 +1,1000 @@
+"""Scaling functions ``K_fx, K_fy, K_m`` of the averaged model (eq. 10), identified against the plant.
+
+The paper scales the cycle-averaged fin forces (11)-(13) by functions of the fin-beat parameters
+and identifies them with an NMPC search followed by a nonlinear regression (end of section IV-A);
+it prints none. Here the same two steps are done with a method that needs no optimiser:
+
+1. **Steady states.** For a grid of fin-beat pairs (both fins share ``zeta``, as a
+   :class:`fishlab.control.common.FinCommand` does), the plant (eq. 7, blade-element fins) is
+   simulated from rest, one beat at a time, until the body velocity at the start of a beat changes
+   by less than a tolerance from one beat to the next (its periodic steady state); the body
+   velocity averaged over that last beat is ``v_bar`` (:func:`steady_state`).
+
+2. **Equilibrium condition.** The averaged model's steady state is a constant velocity, where
+   (10) reads ``f(v_bar) + sum_fins K(p_fin) * fbar(p_fin) = 0`` component by component
+   (``f = (f1, f2, f3)`` of eq. 8, ``fbar`` of eq. 11-13 with the left fin mirrored). Requiring the
+   averaged model's equilibrium to *be* the plant's cycle-averaged velocity makes the scaling
+   values a linear problem: for a single active fin ``K = -f(v_bar) / fbar`` directly
+   (:func:`point_factors`); for two active fins the same equation holds with one ``K`` per fin.
+   This replaces the paper's NMPC: for constant fin patterns the NMPC's optimal steady state is
+   exactly this equilibrium, which we can write down in closed form.
+
+3. **Regression.** Each ``K`` is a low-order polynomial of the fin's own ``x = gamma_A /
+   gamma_A,max`` and ``s = ln(zeta) / ln(zeta_max)`` (:data:`FEATURES`). Because the equilibrium
+   condition is linear in the coefficients, all runs (single fin, both fins equal, both fins
+   unequal) enter one weighted linear least-squares problem per component. Row ``i`` is divided by
+   ``max(|fbar_i|, floor)``: for a single-fin run that makes the residual the error in ``K`` itself;
+   near ``zeta = 1`` (where ``fbar`` has the factor ``zeta^2 - 1`` and ``K`` is ill-conditioned)
+   the floor keeps the run from dominating, so it is fitted in absolute (acceleration) terms.
+
+The result is stored with its provenance in ``data/scaling.toml``; :func:`default_scaling` loads it
+(the simulator, the allocation and the live session use it by default). Regenerate it with
+``python -m fishlab.scaling --write`` (deterministic; ``--check`` compares a fresh identification
+with the committed file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import functools
+import hashlib
+import math
+import subprocess
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import root
+
+from fishlab.fins import averaged_fin_forces, side_sign
+from fishlab.model import BeatPair, Trajectory, body_terms, fin_inputs, simulate_averaged, simulate_plant
+from fishlab.params import DATA_DIR, FinBeat, ParameterError, RobotParams, data_path
+
+__all__ = [
+    "SCALING_FILE",
+    "FEATURES",
+    "COMPONENTS",
+    "ScalingGrid",
+    "SteadyState",
+    "PointFactors",
+    "ScalingRun",
+    "ScalingFit",
+    "IdentifiedScaling",
+    "cycle_average",
+    "steady_state",
+    "plant_steady_state",
+    "point_factors",
+    "feature_vector",
+    "fin_regressors",
+    "fit_scaling",
+    "evaluate_fit",
+    "averaged_equilibrium",
+    "identify_scaling",
+    "TrajectoryComparison",
+    "compare_trajectories",
+    "validation_pairs",
+    "robot_at_bias",
+    "fit_table_markdown",
+    "default_grid",
+    "heldout_grid",
+    "scaling_toml",
+    "write_scaling",
+    "load_scaling",
+    "default_scaling",
+    "main",
+]
+
+#: The committed scaling functions.
+SCALING_FILE = data_path("scaling.toml")
+
+#: Regression terms of every scaling function, in ``x = gamma_A / gamma_A,max`` (0..1) and
+#: ``s = ln(zeta) / ln(zeta_max)`` (-1..1; negative = backward thrust). ``|s|`` lets ``K`` fall
+#: towards ``zeta = 1`` symmetrically, ``s`` and ``x*s`` let forward and backward strokes differ.
+FEATURES: tuple[str, ...] = ("1", "x", "x^2", "s", "|s|", "x*s", "x*|s|", "s^2")
+
+#: Names of the three scaling functions (eq. 10), in the order of :meth:`Scaling.factors`.
+COMPONENTS: tuple[str, ...] = ("K_fx", "K_fy", "K_m")
+
+_GAMMA_TOL = 1e-9  # rad: tolerance on bounds and on the bias/period the scaling was identified at
+
+
+# --- grids -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScalingGrid:
+    """Fin-beat pairs used to identify (or test) the scaling functions.
+
+    Attributes
+    ----------
+    amplitudes : tuple of float
+        Right-fin amplitudes ``gamma_AR`` in rad (each > 0).
+    zetas : tuple of float
+        Shared ``zeta`` values (each != 1: at ``zeta = 1`` the averaged forces vanish).
+    ratios : tuple of float
+        Left/right amplitude ratios ``gamma_AL / gamma_AR`` in [0, 1]: 0 is single-fin turning,
+        1 the symmetric two-fin run (only ``K_fx`` is excited), values between are unequal
+        two-fin runs (turning while swimming).
+    """
+
+    amplitudes: tuple[float, ...]
+    zetas: tuple[float, ...]
+    ratios: tuple[float, ...]
+
+    def __post_init__(self):
+        for name in ("amplitudes", "zetas", "ratios"):
+            values = getattr(self, name)
+            if len(values) == 0 or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"ScalingGrid.{name} must be a non-empty tuple of finite numbers")
+        if min(self.amplitudes) <= 0:
+            raise ValueError("ScalingGrid.amplitudes must be > 0 rad (gamma_A = 0 carries no force)")
+        if min(self.zetas) <= 0 or any(abs(z - 1.0) < 1e-9 for z in self.zetas):
+            raise ValueError("ScalingGrid.zetas must be > 0 and != 1 (the averaged forces vanish at 1)")
+        if not all(0.0 <= r <= 1.0 for r in self.ratios):
+            raise ValueError("ScalingGrid.ratios must lie in [0, 1]")
+
+    def pairs(self, robot: RobotParams) -> list[BeatPair]:
+        """All pairs, amplitude-major, with the robot's bias ``gamma_0`` and period."""
+        out = []
+        for gA in self.amplitudes:
+            for z in self.zetas:
+                for ratio in self.ratios:
+                    right = robot.beat(gA, z)
+                    left = robot.beat(ratio * gA, z if ratio > 0 else 1.0)
+                    robot.check_beat(right, "right fin")
+                    robot.check_beat(left, "left fin")
+                    out.append(BeatPair(right, left))
+        return out
+
+    @property
+    def size(self) -> int:
+        """Number of pairs."""
+        return len(self.amplitudes) * len(self.zetas) * len(self.ratios)
+
+
+def _zeta_levels(robot: RobotParams, steps: int, offset: float = 0.0) -> tuple[float, ...]:
+    """``zeta`` log-spaced symmetrically about 1: ``zeta_max**(+-(k + offset)/steps)``."""
+    top = math.log(robot.zeta_max)
+    ks = [k + offset for k in range(1, steps + 1) if (k + offset) <= steps]
+    up = [math.exp(top * k / steps) for k in ks]
+    return tuple([1.0 / z for z in reversed(up)] + up)
+
+
+def default_grid(robot: RobotParams, coarse: bool = False) -> ScalingGrid:
+    """The identification grid.
+
+    Full: ``gamma_A`` = 5, 10, ..., 40 deg (scaled to the robot's ``gamma_A,max``), 12 values of
+    ``zeta`` log-spaced in ``[1/3.5, 3.5]`` (``3.5**(+-k/6)``, so the nearest to 1 are 0.81 and
+    1.23), ratios 0, 0.5, 1: 288 runs. Coarse (fast mode): 4 amplitudes, 6 ``zeta``, 3 ratios.
+    """
+    n_amp, n_zeta = (4, 3) if coarse else (8, 6)
+    amps = tuple(robot.amplitude_max * k / n_amp for k in range(1, n_amp + 1))
+    return ScalingGrid(amps, _zeta_levels(robot, n_zeta), (0.0, 0.5, 1.0))
+
+
+def heldout_grid(robot: RobotParams) -> ScalingGrid:
+    """Patterns that lie between the full grid's nodes (never used for fitting).
+
+    ``gamma_A`` = 7.5, 17.5, 27.5, 37.5 deg (scaled to ``gamma_A,max``), ``zeta`` half-way (in
+    ``ln zeta``) between the grid's levels, ratios 0.25 and 0.75 as well as 0 and 1.
+    """
+    amps = tuple(robot.amplitude_max * f for f in (0.1875, 0.4375, 0.6875, 0.9375))
+    zetas = _zeta_levels(robot, 6, offset=-0.5)
+    return ScalingGrid(amps, zetas, (0.0, 0.25, 0.75, 1.0))
+
+
+# --- periodic steady state ------------------------------------------------------------------------
+def cycle_average(trajectory: Trajectory, t_start: float, period: float) -> np.ndarray:
+    """Body velocity ``(v_cx, v_cy, omega_z)`` averaged over ``[t_start, t_start + period]``.
+
+    Trapezoidal rule over the trajectory's own samples (m/s, m/s, rad/s).
+    """
+    if not period > 0:
+        raise ValueError("cycle_average: period must be > 0 s")
+    t = trajectory.t
+    mask = (t >= t_start - 1e-9) & (t <= t_start + period + 1e-9)
+    if mask.sum() < 2:
+        raise ValueError(f"cycle_average: fewer than 2 samples in [{t_start}, {t_start + period}] s")
+    return np.trapezoid(trajectory.x[mask, 3:], t[mask], axis=0) / (t[mask][-1] - t[mask][0])
+
+
+@dataclass(frozen=True)
+class SteadyState:
+    """A periodic steady state.
+
+    Attributes
+    ----------
+    velocity : ndarray, shape (3,)
+        Cycle-averaged body velocity over the last beat (m/s, m/s, rad/s).
+    start_velocity : ndarray, shape (3,)
+        Body velocity at the start of the last beat.
+    beats : int
+        Beats simulated from rest.
+    change : float
+        Last cycle-to-cycle change of the beat-start velocity (max norm, SI units).
+    """
+
+    velocity: np.ndarray
+    start_velocity: np.ndarray
+    beats: int
+    change: float
+
+
+Simulator = Callable[[RobotParams, list, np.ndarray], Trajectory]
+
+
+def steady_state(
+    robot: RobotParams,
+    pair: BeatPair,
+    simulator: Simulator = simulate_plant,
+    tol: float = 1e-7,
+    max_beats: int = 400,
+) -> SteadyState:
+    """Simulate ``pair`` from rest, one beat at a time, to its periodic steady state.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    pair : BeatPair
+        Held constant every beat.
+    simulator : callable
+        ``simulator(robot, beats, state0) -> Trajectory``; :func:`fishlab.model.simulate_plant`
+        by default (any model with that signature, e.g. the averaged model with a known scaling).
+    tol : float
+        Convergence threshold on the beat-start body velocity, max over the three components,
+        between consecutive beats (m/s and rad/s).
+    max_beats : int
+
+    Returns
+    -------
+    SteadyState
+
+    Raises
+    ------
+    ValueError
+        On a bad tolerance or beat count. ``RuntimeError`` if not converged within ``max_beats``.
+    """
+    if not isinstance(pair, BeatPair):
+        raise ValueError(f"steady_state: pair must be a BeatPair, got {type(pair).__name__}")
+    if not tol > 0 or max_beats < 2:
+        raise ValueError("steady_state: tol must be > 0 and max_beats >= 2")
+    x = np.zeros(6)
+    change = math.inf
+    for beat in range(1, max_beats + 1):
+        traj = simulator(robot, [pair], x)
+        x_next = traj.final
+        change = float(np.max(np.abs(x_next[3:] - x[3:])))
+        if change < tol:
+            return SteadyState(cycle_average(traj, traj.t[0], pair.period), x[3:].copy(), beat, change)
+        # keep the pose bounded: only the body velocities define the steady state
+        x = np.concatenate([[0.0, 0.0, 0.0], x_next[3:]])
+    raise RuntimeError(
+        f"steady_state: no periodic steady state within {max_beats} beats "
+        f"(last change {change:.3g} > tol {tol:.3g}) for {pair}"
+    )
+
+
+@functools.lru_cache(maxsize=4096)
+def plant_steady_state(robot: RobotParams, pair: BeatPair, tol: float = 1e-7) -> SteadyState:
+    """:func:`steady_state` of the plant, cached per (robot, pair, tol) within a process."""
+    return steady_state(robot, pair, simulate_plant, tol)
+
+
+# --- point values of the scaling ------------------------------------------------------------------
+@dataclass(frozen=True)
+class PointFactors:
+    """Scaling values of one run; ``None`` where the run does not excite that component."""
+
+    K_fx: float | None
+    K_fy: float | None
+    K_m: float | None
+
+    def as_tuple(self) -> tuple[float | None, float | None, float | None]:
+        """``(K_fx, K_fy, K_m)``."""
+        return (self.K_fx, self.K_fy, self.K_m)
+
+
+def _forces(beat: FinBeat, robot: RobotParams, side: str) -> np.ndarray:
+    return np.array(averaged_fin_forces(beat, robot, side))
+
+
+def point_factors(robot: RobotParams, pair: BeatPair, velocity, rel_tol: float = 1e-9) -> PointFactors:
+    """Scaling values making ``velocity`` the averaged model's equilibrium, eq. (10).
+
+    Solves ``f(v_bar) + K * (fbar_R + fbar_L) = 0`` for ``K`` component-wise (eq. 8, 11-13).
+    Valid when one ``K`` serves both fins: one fin still (single-fin run, all three components)
+    or both fins beating identically (only ``K_fx``: ``f_y`` and ``tau`` cancel).
+
+    Parameters
+    ----------
+    velocity : (v_cx, v_cy, omega_z)
+        The plant's cycle-averaged steady velocity (m/s, m/s, rad/s).
+    rel_tol : float
+        A component whose summed averaged force is below ``rel_tol`` times the largest single-fin
+        force of that component is not excited and is returned as ``None``.
+
+    Raises
+    ------
+    ValueError
+        If both fins move with different patterns (then each fin has its own ``K``; use
+        :func:`fit_scaling`), or on a non-finite velocity.
+    """
+    v = np.asarray(velocity, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError("point_factors: velocity must be 3 finite numbers")
+    if not (pair.right.still or pair.left.still or pair.right == pair.left):
+        raise ValueError("point_factors: both fins active with different patterns; K is not unique")
+    fR, fL = _forces(pair.right, robot, "right"), _forces(pair.left, robot, "left")
+    total = fR + fL
+    scale = np.maximum(np.abs(fR), np.abs(fL))
+    f = np.array(body_terms(*v, robot), dtype=float)
+    out = []
+    for k in range(3):
+        if scale[k] == 0.0 or abs(total[k]) <= rel_tol * scale[k]:
+            out.append(None)
+        else:
+            out.append(float(-f[k] / total[k]))
+    return PointFactors(*out)
+
+
+# --- regression -----------------------------------------------------------------------------------
+def feature_vector(gammaA: float, zeta: float, robot: RobotParams) -> np.ndarray:
+    """Regression terms :data:`FEATURES` of one fin's pattern (``gammaA`` in rad)."""
+    x = gammaA / robot.amplitude_max
+    s = math.log(zeta) / math.log(robot.zeta_max)
+    return np.array([1.0, x, x * x, s, abs(s), x * s, x * abs(s), s * s])
+
+
+def fin_regressors(pair: BeatPair, robot: RobotParams) -> np.ndarray:
+    """Rows of the linear equilibrium equations of one run, shape (3, n_features).
+
+    Row ``k`` times the coefficients of component ``k`` is ``sum_fins K_k(p_fin) fbar_k(p_fin)``.
+    """
+    rows = np.zeros((3, len(FEATURES)))
+    for beat, side in ((pair.right, "right"), (pair.left, "left")):
+        if beat.still:
+            continue
+        rows += np.outer(_forces(beat, robot, side), feature_vector(beat.gammaA, beat.zeta, robot))
+    return rows
+
+
+@dataclass(frozen=True)
+class ScalingRun:
+    """One identification run: a fin-beat pair and the plant's cycle-averaged steady state."""
+
+    pair: BeatPair
+    steady: SteadyState
+
+    @property
+    def kind(self) -> str:
+        """``"single"`` (left fin still), ``"symmetric"`` (equal fins) or ``"unequal"``."""
+        if self.pair.left.still:
+            return "single"
+        return "symmetric" if self.pair.left == self.pair.right else "unequal"
+
+
+def _run_arrays(runs: Sequence[ScalingRun], robot: RobotParams):
+    A = np.stack([fin_regressors(r.pair, robot) for r in runs])  # (n, 3, p)
+    rhs = np.stack([-np.array(body_terms(*r.steady.velocity, robot)) for r in runs])  # (n, 3)
+    scale = np.stack(
+        [
+            np.sqrt(_forces(r.pair.right, robot, "right") ** 2 + _forces(r.pair.left, robot, "left") ** 2)
+            for r in runs
+        ]
+    )  # (n, 3): force magnitude of the run's fins
+    return A, rhs, scale
+
+
+@dataclass(frozen=True)
+class ScalingFit:
+    """Result of :func:`fit_scaling`.
+
+    Attributes
+    ----------
+    coefficients : ndarray, shape (3, n_features)
+        Rows ``K_fx, K_fy, K_m``; columns :data:`FEATURES`.
+    floors : ndarray, shape (3,)
+        Force floors of the row weights (m/s^2, m/s^2, rad/s^2).
+    floor_fraction : float
+        The floors as a fraction of each component's largest run force.
+    """
+
+    coefficients: np.ndarray
+    floors: np.ndarray
+    floor_fraction: float
+
+    def scaling(self, robot: RobotParams, source: str = "<fit>") -> IdentifiedScaling:
+        """The fitted functions as an :class:`IdentifiedScaling` valid for ``robot``'s fin range."""
+        return IdentifiedScaling.from_coefficients(self.coefficients, robot, source=source)
+
+
+def fit_scaling(runs: Sequence[ScalingRun], robot: RobotParams, floor_fraction: float = 0.1) -> ScalingFit:
+    """Weighted linear least squares of the scaling coefficients (see the module docstring).
+
+    Parameters
+    ----------
+    runs : sequence of ScalingRun
+    robot : RobotParams
+    floor_fraction : float
+        Row ``i`` of component ``k`` is divided by ``max(|fbar_ik|, floor_fraction * max_i |fbar_ik|)``:
+        relative (``K``-error) weighting for well-excited runs, absolute (acceleration) weighting
+        for the weakly excited ones near ``zeta = 1`` or small ``gamma_A``. In (0, 1].
+
+    Returns
+    -------
+    ScalingFit
+    """
+    if len(runs) < len(FEATURES):
+        raise ValueError(f"fit_scaling: need at least {len(FEATURES)} runs, got {len(runs)}")
+    if not 0 < floor_fraction <= 1:
+        raise ValueError("fit_scaling: floor_fraction must be in (0, 1]")
+    A, rhs, scale = _run_arrays(runs, robot)
+    floors = floor_fraction * scale.max(axis=0)
+    coef = np.zeros((3, len(FEATURES)))
+    for k in range(3):
+        w = 1.0 / np.maximum(scale[:, k], floors[k])
+        Ak = A[:, k, :] * w[:, None]
+        bk = rhs[:, k] * w
+        keep = np.any(Ak != 0.0, axis=1)
+        sol, *_ = np.linalg.lstsq(Ak[keep], bk[keep], rcond=None)
+        coef[k] = sol
+    return ScalingFit(coef, floors, floor_fraction)
+
+
+def averaged_equilibrium(robot: RobotParams, pair: BeatPair, scaling=None, guess=None) -> np.ndarray:
+    """Constant-velocity steady state of the averaged model (10): ``f(v) + u = 0``.
+
+    ``u`` from :func:`fishlab.model.fin_inputs` (``scaling=None``: K = 1). ``guess`` is the start
+    of the root search (default: rest). Returns ``(v_cx, v_cy, omega_z)``; raises ``RuntimeError``
+    if the root search fails.
+    """
+    u = fin_inputs(pair, robot, scaling)
+    x0 = np.zeros(3) if guess is None else np.asarray(guess, dtype=float)
+
+    def residual(v):
+        return np.array(body_terms(*v, robot)) + u
+
+    # hybr (Powell) first; Levenberg-Marquardt where the Jacobian is singular (omega = 0 in
+    # symmetric runs: d(omega|omega|)/d omega = 0 there)
+    message = ""
+    starts = [x0]
+    for attempt in range(2):
+        for start in starts:
+            for method in ("hybr", "lm"):
+                sol = root(residual, start, method=method, options={"xtol": 1e-14})
+                if np.max(np.abs(residual(sol.x))) <= 1e-11:
+                    return sol.x
+                message = sol.message
+        if attempt == 0:
+            # fall back on time-marching the (stable) averaged model, then polish
+            march = steady_state(
+                robot, pair, functools.partial(simulate_averaged, scaling=scaling), tol=1e-9, max_beats=5000
+            )
+            starts = [march.velocity]
+    raise RuntimeError(f"averaged_equilibrium: root search failed for {pair} ({message})")
+
+
+def evaluate_fit(runs: Sequence[ScalingRun], robot: RobotParams, scaling) -> dict[str, float]:
+    """Fit statistics of ``scaling`` on ``runs``.
+
+    Parameters
+    ----------
+    runs : sequence of ScalingRun
+    robot : RobotParams
+    scaling : Scaling
+        Any :class:`fishlab.model.Scaling` (e.g. an :class:`IdentifiedScaling`, or
+        :class:`fishlab.model.UnitScaling` for the unscaled model).
+
+    Returns
+    -------
+    dict
+        For each component ``K_fx, K_fy, K_m``: ``<K>_r2``, the share of the variance of the plant's
+        steady fin force ``-f_k(v_bar)`` (eq. 8 at the cycle-averaged velocity) that the scaled
+        averaged force ``sum_fins K fbar`` explains (1 is perfect, <= 0 no better than a
+        constant); ``<K>_rms``, the RMS error of ``K`` against the point values of
+        :func:`point_factors` (single-fin and symmetric runs whose ``|fbar|`` is above 10 % of the
+        largest: away from ``zeta = 1``). Then the averaged model's equilibrium against the plant's
+        cycle-averaged velocity: ``speed_nrmse`` (RMS ``|v_model - v_plant|`` over RMS
+        ``|v_plant|``, planar velocity), ``omega_nrmse`` (same for ``omega_z``), ``omega_rms``
+        (rad/s) and ``n_runs``.
+    """
+    A, rhs, scale = _run_arrays(runs, robot)
+    pred = np.zeros_like(rhs)
+    for i, run in enumerate(runs):
+        for beat, side in ((run.pair.right, "right"), (run.pair.left, "left")):
+            if not beat.still:
+                pred[i] += np.array(scaling.factors(beat, side)) * _forces(beat, robot, side)
+    stats: dict[str, float] = {}
+    floors = 0.1 * scale.max(axis=0)
+    for k, name in enumerate(COMPONENTS):
+        used = np.any(A[:, k, :] != 0, axis=1)
+        y, yhat = rhs[used, k], pred[used, k]
+        stats[f"{name}_r2"] = float(1.0 - np.sum((y - yhat) ** 2) / np.sum((y - y.mean()) ** 2))
+        errs = []
+        for i, run in enumerate(runs):
+            if run.kind == "unequal" or scale[i, k] < floors[k]:
+                continue
+            point = point_factors(robot, run.pair, run.steady.velocity).as_tuple()[k]
+            if point is not None:
+                errs.append(scaling.factors(run.pair.right, "right")[k] - point)
+        stats[f"{name}_rms"] = float(np.sqrt(np.mean(np.square(errs))))
+    dv, vp, dw, wp = [], [], [], []
+    for run in runs:
+        v = averaged_equilibrium(robot, run.pair, scaling, guess=run.steady.velocity)
+        dv.append(np.hypot(*(v[:2] - run.steady.velocity[:2])))
+        vp.append(np.hypot(*run.steady.velocity[:2]))
+        dw.append(v[2] - run.steady.velocity[2])
+        wp.append(run.steady.velocity[2])
+
+    def rms(a):
+        return float(np.sqrt(np.mean(np.square(a))))
+
+    stats["speed_nrmse"] = rms(dv) / rms(vp)
+    stats["omega_nrmse"] = rms(dw) / rms(wp)
+    stats["omega_rms"] = rms(dw)
+    stats["n_runs"] = float(len(runs))
+    return stats
+
+
+# --- the identified scaling -----------------------------------------------------------------------
+@dataclass(frozen=True)
+class IdentifiedScaling:
+    """Identified scaling functions, implementing :class:`fishlab.model.Scaling`.
+
+    ``K_c(gamma_A, zeta) = sum_j coef[c][j] * FEATURES[j](x, s)`` with ``x = gamma_A / gamma_A,max``
+    and ``s = ln(zeta) / ln(zeta_max)``. The left fin uses the same ``K`` as the right (the mirror
+    symmetry of decision 2 is already in :func:`fishlab.fins.averaged_fin_forces`).
+
+    Attributes
+    ----------
+    coefficients : tuple of tuple of float
+        Three rows (``K_fx, K_fy, K_m``) of ``len(FEATURES)`` numbers.
+    gamma0 : float
+        Bias (rad) the functions were identified at; other biases are rejected.
+    period : float
+        Fin-beat period (s) they were identified at.
+    amplitude_max, zeta_min, zeta_max : float
+        Validity box (rad, -, -); patterns outside are rejected.
+    source : str
+        Where the values came from (file path).
+    """
+
+    coefficients: tuple[tuple[float, ...], ...]
+    gamma0: float
+    period: float
+    amplitude_max: float
+    zeta_min: float
+    zeta_max: float
+    source: str = "<IdentifiedScaling>"
+    _coef: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        coef = np.array(self.coefficients, dtype=float)
+        if coef.shape != (3, len(FEATURES)) or not np.all(np.isfinite(coef)):
+            raise ParameterError(
+                f"{self.source}: coefficients must be 3 rows of {len(FEATURES)} finite numbers "
+                f"(one per term of {FEATURES}), got shape {coef.shape}"
+            )
+        for name in ("gamma0", "period", "amplitude_max", "zeta_min", "zeta_max"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0:
+                raise ParameterError(f"{self.source}: {name} = {value!r} must be a finite number > 0")
+        if not self.zeta_min < 1.0 < self.zeta_max:
+            raise ParameterError(f"{self.source}: need zeta_min < 1 < zeta_max")
+        coef.setflags(write=False)
+        object.__setattr__(self, "_coef", coef)
+
+    @classmethod
+    def from_coefficients(cls, coefficients, robot: RobotParams, source: str = "<fit>") -> IdentifiedScaling:
+        """Wrap a (3, n_features) array for ``robot``'s bias, period and fin range."""
+        rows = tuple(tuple(float(c) for c in row) for row in np.asarray(coefficients, dtype=float))
+        return cls(
+            rows, robot.gamma0, robot.period, robot.amplitude_max, robot.zeta_min, robot.zeta_max, source
+        )
+
+    def coefficient(self, component: int, term: int) -> float:
+        """Coefficient of term ``term`` (index into :data:`FEATURES`) of component 0, 1, 2."""
+        return float(self._coef[component, term])
+
+    def check_beat(self, beat: FinBeat) -> None:
+        """Raise ``ValueError`` unless ``beat`` lies in the identified box."""
+        if not isinstance(beat, FinBeat):
+            raise ValueError(f"IdentifiedScaling: beat must be a FinBeat, got {type(beat).__name__}")
+        if abs(beat.gamma0 - self.gamma0) > 1e-6:
+            raise ValueError(
+                f"IdentifiedScaling ({self.source}): identified at gamma0 = "
+                f"{math.degrees(self.gamma0):g} deg, beat has gamma0 = {math.degrees(beat.gamma0):g} deg; "
+                "re-identify with fishlab.scaling.identify_scaling(robot)"
+            )
+        if abs(beat.period - self.period) > 1e-9:
+            raise ValueError(
+                f"IdentifiedScaling ({self.source}): identified at period {self.period:g} s, "
+                f"beat has {beat.period:g} s"
+            )
+        if beat.gammaA > self.amplitude_max + _GAMMA_TOL:
+            raise ValueError(
+                f"IdentifiedScaling ({self.source}): gammaA = {math.degrees(beat.gammaA):g} deg beyond "
+                f"the identified range [0, {math.degrees(self.amplitude_max):g}] deg"
+            )
+        if not self.zeta_min - 1e-9 <= beat.zeta <= self.zeta_max + 1e-9:
+            raise ValueError(
+                f"IdentifiedScaling ({self.source}): zeta = {beat.zeta:g} outside the identified range "
+                f"[{self.zeta_min:g}, {self.zeta_max:g}]"
+            )
+
+    def values(self, gammaA, zeta) -> np.ndarray:
+        """``(K_fx, K_fy, K_m)`` on arrays of ``gammaA`` (rad) and ``zeta``; shape ``(3, ...)``.
+
+        No bounds check (for plots over the validity box); use :meth:`factors` in models.
+        """
+        gA, z = np.broadcast_arrays(np.asarray(gammaA, dtype=float), np.asarray(zeta, dtype=float))
+        if not (np.all(np.isfinite(gA)) and np.all(np.isfinite(z)) and np.all(z > 0)):
+            raise ValueError("IdentifiedScaling.values: gammaA must be finite and zeta finite > 0")
+        x = gA / self.amplitude_max
+        s = np.log(z) / math.log(self.zeta_max)
+        terms = np.stack([np.ones_like(x), x, x * x, s, np.abs(s), x * s, x * np.abs(s), s * s])
+        return np.tensordot(self._coef, terms, axes=(1, 0))
+
+    def factors(self, beat: FinBeat, side: str) -> tuple[float, float, float]:
+        """``(K_fx, K_fy, K_m)`` of eq. (10) for one fin's beat (same for both sides)."""
+        side_sign(side)
+        self.check_beat(beat)
+        k = self.values(min(beat.gammaA, self.amplitude_max), beat.zeta)
+        return (float(k[0]), float(k[1]), float(k[2]))
+
+
+# --- identification end to end --------------------------------------------------------------------
+def identify_scaling(
+    robot: RobotParams, grid: ScalingGrid | None = None, tol: float = 1e-7, floor_fraction: float = 0.1
+) -> tuple[ScalingFit, list[ScalingRun]]:
+    """Steady states of the plant over ``grid`` (default :func:`default_grid`) and the fit.
+
+    Returns the fit and the runs (deterministic: same inputs, same numbers).
+    """
+    grid = default_grid(robot) if grid is None else grid
+    runs = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in grid.pairs(robot)]
+    return fit_scaling(runs, robot, floor_fraction), runs
+
+
+# --- validation and sensitivity -------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrajectoryComparison:
+    """Plant vs averaged model (K = 1) vs averaged model (identified K) for one held pattern.
+
+    Attributes
+    ----------
+    t : ndarray
+        Sample times in s (one per beat start, from 0 to the duration).
+    plant, unit, identified : ndarray, shape (n, 6)
+        States at ``t`` of the plant, the averaged model with K = 1, and with the scaling.
+    error_unit, error_identified : ndarray, shape (n,)
+        Planar position error (m) of each averaged model against the plant.
+    """
+
+    t: np.ndarray
+    plant: np.ndarray
+    unit: np.ndarray
+    identified: np.ndarray
+    error_unit: np.ndarray
+    error_identified: np.ndarray
+
+    @property
+    def rms_unit(self) -> float:
+        """RMS position error (m) of the K = 1 model."""
+        return float(np.sqrt(np.mean(self.error_unit**2)))
+
+    @property
+    def rms_identified(self) -> float:
+        """RMS position error (m) of the identified model."""
+        return float(np.sqrt(np.mean(self.error_identified**2)))
+
+    @property
+    def ratio(self) -> float:
+        """``rms_identified / rms_unit``."""
+        return self.rms_identified / self.rms_unit
+
+
+def compare_trajectories(
+    robot: RobotParams, pair: BeatPair, scaling, duration: float = 60.0, samples_per_beat: int = 4
+) -> TrajectoryComparison:
+    """Simulate ``pair`` held for ``duration`` s from rest in the plant and both averaged models.
+
+    Positions are compared at ``samples_per_beat`` instants per beat (the plant's within-beat
+    wobble is part of the error).
+    """
+    n = round(duration / pair.period)
+    if n < 1 or abs(n * pair.period - duration) > 1e-9:
+        raise ValueError("compare_trajectories: duration must be a positive multiple of the period")
+    beats = [pair] * n
+    x0 = np.zeros(6)
+    t = np.linspace(0.0, duration, n * samples_per_beat + 1)
+    plant = simulate_plant(robot, beats, x0).at(t)
+    unit = simulate_averaged(robot, beats, x0).at(t)
+    ident = simulate_averaged(robot, beats, x0, scaling=scaling).at(t)
+    e1 = np.hypot(unit[:, 0] - plant[:, 0], unit[:, 1] - plant[:, 1])
+    e2 = np.hypot(ident[:, 0] - plant[:, 0], ident[:, 1] - plant[:, 1])
+    return TrajectoryComparison(t, plant, unit, ident, e1, e2)
+
+
+def validation_pairs(robot: RobotParams) -> list[BeatPair]:
+    """Held-out patterns for the trajectory validation (off the identification grid).
+
+    Single-fin turning, symmetric, and unequal two-fin runs, forward and backward, on both sides.
+    """
+    deg = math.radians
+    scale = robot.amplitude_max / deg(40.0)
+    spec = [(30, 0, 2.6), (17.5, 0, 0.42), (37.5, 37.5, 0.42), (22.5, 22.5, 2.0), (35, 10, 2.6),
+            (27.5, 7, 1.7), (40, 20, 3.0), (12, 30, 0.6)]  # fmt: skip
+    out = []
+    for aR, aL, z in spec:
+        right = robot.beat(deg(aR) * scale, z if aR > 0 else 1.0)
+        left = robot.beat(deg(aL) * scale, z if aL > 0 else 1.0)
+        out.append(BeatPair(right, left))
+    return out
+
+
+def robot_at_bias(robot: RobotParams, gamma0: float) -> RobotParams:
+    """``robot`` with bias ``gamma0`` (rad) and ``gamma_A,max`` shrunk to keep the fin in the servo range.
+
+    At ``gamma0 = 30 deg`` the paper's 40 deg amplitude would sweep to -10 deg; the amplitude is
+    then limited to ``min(gamma_A,max, gamma0 - servo_min, servo_max - gamma0)``.
+    """
+    amp = min(robot.amplitude_max, gamma0 - robot.servo_min, robot.servo_max - gamma0)
+    if not amp > 0:
+        raise ValueError(f"robot_at_bias: gamma0 = {math.degrees(gamma0):g} deg leaves no amplitude")
+    return robot.with_values(gamma0=gamma0, amplitude_max=amp)
+
+
+def fit_table_markdown(stats: dict[str, dict[str, float]]) -> str:
+    """Markdown table of :func:`evaluate_fit` results, one column per named set."""
+    names = list(stats)
+    rows = [f"{c}_{m}" for c in COMPONENTS for m in ("r2", "rms")]
+    rows += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
+    lines = ["| statistic | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for row in rows:
+        cells = [f"{int(stats[n][row])}" if row == "n_runs" else f"{stats[n][row]:.4g}" for n in names]
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# --- file -----------------------------------------------------------------------------------------
+_SCHEMA: dict[str, dict[str, type]] = {
+    "provenance": {
+        "generated": str, "commit": str, "command": str, "robot_file": str, "robot_sha256": str,
+        "method": str,
+    },
+    "validity": {"gamma0_deg": float, "period": float, "amplitude_max_deg": float, "zeta_min": float,
+                 "zeta_max": float},
+    "grid": {"amplitudes_deg": list, "zetas": list, "ratios": list, "tolerance": float,
+             "floor_fraction": float, "runs": int},
+    "model": {"features": list, "x": str, "s": str},
+    "coefficients": {"K_fx": list, "K_fy": list, "K_m": list},
+    "statistics_train": {f"{c}_{m}": float for c in COMPONENTS for m in ("r2", "rms")}
+    | {"speed_nrmse": float, "omega_nrmse": float, "omega_rms": float, "n_runs": int},
+    "statistics_heldout": {f"{c}_{m}": float for c in COMPONENTS for m in ("r2", "rms")}
+    | {"speed_nrmse": float, "omega_nrmse": float, "omega_rms": float, "n_runs": int},
+}  # fmt: skip
+
+
+def _git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "fishlab", "data/robot.toml"],
+            cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if out.returncode != 0:
+        return "unknown"
+    return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def _array(values) -> str:
+    return "[" + ", ".join(_fmt(v) for v in values) + "]"
+
+
+def scaling_toml(
+    fit: ScalingFit,
+    robot: RobotParams,
+    grid: ScalingGrid,
+    tol: float,
+    train: dict[str, float],
+    heldout: dict[str, float],
+    generated: str | None = None,
+    commit: str | None = None,
+) -> str:
+    """The text of a scaling file (see ``data/scaling.toml``)."""
+    generated = generated or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    commit = commit or _git_commit()
+    robot_file = Path(robot.source)
+    try:
+        robot_name = robot_file.resolve().relative_to(DATA_DIR.parent).as_posix()
+    except ValueError:
+        robot_name = str(robot_file)
+    sha = _sha256(robot_file) if robot_file.is_file() else "unknown"
+    method = (
+        "plant (fishlab.model.simulate_plant) from rest to its periodic steady state (beat-start velocity "
+        "change < tolerance); averaged-model equilibrium f(v_bar) + sum K fbar = 0 at the plant's "
+        "cycle-averaged velocity (linear in the coefficients); weighted linear least squares, row weight "
+        "1/max(|fbar|, floor_fraction * max|fbar|)"
+    )
+    lines = [
+        "# Scaling functions K_fx, K_fy, K_m of the averaged model, eq. (10), identified against the plant.",
+        "# GENERATED by `python -m fishlab.scaling --write`: do not edit by hand.",
+        "# K(gamma_A, zeta) = sum_j coefficients[j] * features[j](x, s),",
+        "# x = gamma_A / amplitude_max, s = ln(zeta) / ln(zeta_max); same K for the left and right fin.",
+        "",
+        "[provenance]",
+        f'generated = "{generated}"',
+        f'commit = "{commit}"',
+        'command = "python -m fishlab.scaling --write"',
+        f'robot_file = "{robot_name}"',
+        f'robot_sha256 = "{sha}"',
+        f'method = "{method}"',
+        "",
+        "[validity]",
+        f"gamma0_deg = {_fmt(math.degrees(robot.gamma0))}",
+        f"period = {_fmt(robot.period)}",
+        f"amplitude_max_deg = {_fmt(math.degrees(robot.amplitude_max))}",
+        f"zeta_min = {_fmt(robot.zeta_min)}",
+        f"zeta_max = {_fmt(robot.zeta_max)}",
+        "",
+        "[grid]",
+        f"amplitudes_deg = {_array(math.degrees(a) for a in grid.amplitudes)}",
+        f"zetas = {_array(grid.zetas)}",
+        f"ratios = {_array(grid.ratios)}  # gamma_AL / gamma_AR: 0 single fin, 1 symmetric",
+        f"tolerance = {_fmt(tol)}  # m/s, rad/s: steady-state detection",
+        f"floor_fraction = {_fmt(fit.floor_fraction)}",
+        f"runs = {grid.size}",
+        "",
+        "[model]",
+        "features = [" + ", ".join(f'"{f}"' for f in FEATURES) + "]",
+        'x = "gamma_A / amplitude_max"',
+        's = "ln(zeta) / ln(zeta_max)"',
+        "",
+        "[coefficients]",
+    ]
+    lines += [f"{name} = {_array(fit.coefficients[k])}" for k, name in enumerate(COMPONENTS)]
+    for section, stats in (("statistics_train", train), ("statistics_heldout", heldout)):
+        lines += ["", f"[{section}]"]
+        for key in _SCHEMA[section]:
+            lines.append(f"{key} = {int(stats[key])}" if key == "n_runs" else f"{key} = {_fmt(stats[key])}")
+    return "\n".join(lines) + "\n"
+
+
+def _load_raw(path: Path) -> dict:
+    try:
+        with Path(path).open("rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    for section in raw:
+        if section not in _SCHEMA:
+            raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(_SCHEMA)})")
+    for section, keys in _SCHEMA.items():
+        if section not in raw or not isinstance(raw[section], dict):
+            raise ParameterError(f"{path}: missing section [{section}]")
+        table = raw[section]
+        for key in table:
+            if key not in keys:
+                raise ParameterError(
+                    f"{path}: [{section}] unknown key '{key}' (expected one of {sorted(keys)})"
+                )
+        for key, kind in keys.items():
+            if key not in table:
+                raise ParameterError(f"{path}: [{section}] missing key '{key}'")
+            value = table[key]
+            ok = (
+                isinstance(value, int | float) and not isinstance(value, bool)
+                if kind is float
+                else isinstance(value, kind) and not isinstance(value, bool)
+            )
+            if not ok:
+                raise ParameterError(
+                    f"{path}: [{section}] {key} = {value!r} has type {type(value).__name__}, "
+                    f"expected {kind.__name__}"
+                )
+    return raw
+
+
+def load_scaling(path=None) -> IdentifiedScaling:
+    """Load and validate a scaling file (default ``data/scaling.toml``).
+
+    Raises
+    ------
+    ParameterError
+        Naming the file and key: missing/unknown sections or keys, wrong types, a feature list
+        that differs from :data:`FEATURES`, coefficient rows of the wrong length or non-finite,
+        an invalid validity box.
+    """
+    path = SCALING_FILE if path is None else Path(path)
+    raw = _load_raw(path)
+    features = raw["model"]["features"]
+    if tuple(features) != FEATURES:
+        raise ParameterError(f"{path}: [model] features = {features!r} must be {list(FEATURES)!r}")
+    rows = []
+    for name in COMPONENTS:
+        row = raw["coefficients"][name]
+        if len(row) != len(FEATURES) or not all(
+            isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in row
+        ):
+            raise ParameterError(
+                f"{path}: [coefficients] {name} must be {len(FEATURES)} finite numbers, got {row!r}"
+            )
+        rows.append(tuple(float(c) for c in row))
+    val = raw["validity"]
+    for key in ("gamma0_deg", "period", "amplitude_max_deg", "zeta_min", "zeta_max"):
+        if not math.isfinite(val[key]) or val[key] <= 0:
+            raise ParameterError(f"{path}: [validity] {key} = {val[key]!r} must be a finite number > 0")
+    if not val["zeta_min"] < 1.0 < val["zeta_max"]:
+        raise ParameterError(f"{path}: [validity] need zeta_min < 1 < zeta_max")
+    if not val["gamma0_deg"] < 180.0:
+        raise ParameterError(f"{path}: [validity] gamma0_deg = {val['gamma0_deg']!r} must be < 180")
+    return IdentifiedScaling(
+        tuple(rows),
+        math.radians(val["gamma0_deg"]),
+        float(val["period"]),
+        math.radians(val["amplitude_max_deg"]),
+        float(val["zeta_min"]),
+        float(val["zeta_max"]),
+        source=str(path),
+    )
+
+
+@functools.cache
+def default_scaling() -> IdentifiedScaling:
+    """The committed scaling (``data/scaling.toml``), loaded once per process."""
+    return load_scaling()
+
+
+def write_scaling(path=None, robot: RobotParams | None = None) -> str:
+    """Identify the scaling from scratch (full grid) and write the file; returns its text."""
+    robot = RobotParams.paper() if robot is None else robot
+    grid = default_grid(robot)
+    tol = 1e-7
+    fit, runs = identify_scaling(robot, grid, tol)
+    scaling = fit.scaling(robot)
+    held = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in heldout_grid(robot).pairs(robot)]
+    train, heldout = evaluate_fit(runs, robot, scaling), evaluate_fit(held, robot, scaling)
+    text = scaling_toml(fit, robot, grid, tol, train, heldout)
+    Path(SCALING_FILE if path is None else path).write_text(text)
+    return text
+
+
+def main(argv=None) -> int:
+    """``python -m fishlab.scaling [--write | --check]``."""
+    parser = argparse.ArgumentParser(prog="python -m fishlab.scaling", description=__doc__.splitlines()[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--write", action="store_true", help="identify and write data/scaling.toml")
+    group.add_argument("--check", action="store_true", help="compare a fresh identification with the file")
+    args = parser.parse_args(argv)
+    if args.write:
+        text = write_scaling()
+        print(text)
+        return 0
+    robot = RobotParams.paper()
+    fit, _ = identify_scaling(robot)
+    committed = load_scaling()
+    fresh = np.array(fit.coefficients)
+    stored = np.array(committed.coefficients)
+    diff = float(np.max(np.abs(fresh - stored)))
+    print(f"max |coefficient difference| = {diff:.3g}")
+    return 0 if diff < 1e-9 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
