@@ -48,6 +48,7 @@ _SCHEMA: dict[str, dict[str, str]] = {
         "command_latency": "command_latency",
         "beat_phase": "beat_phase",
     },
+    "frames": {"pixel_noise_std": "frame_noise_std", "blur_sigma": "frame_blur_sigma"},
     "initial_conditions": {"position_std": "init_position_std", "heading_std_deg": "init_heading_std"},
     "metrics": {"steady_state_window": "steady_state_window"},
     "experiment": {"trials": "trials"},
@@ -61,6 +62,7 @@ _POSITIVE = (
 )  # fmt: skip
 _NON_NEGATIVE = (
     "tank_margin", "command_latency", "beat_phase", "init_position_std", "init_heading_std",
+    "frame_noise_std", "frame_blur_sigma",
 )  # fmt: skip
 
 
@@ -77,6 +79,7 @@ class ExperimentConfig:
     seg{k}_t_start, seg{k}_u_r, seg{k}_omega_r : s, m/s, rad/s, the paper's velocity steps.
     circle_*, eight_*, mower_* : parameters of the ready-made references.
     control_period : s, ``t_s``.  command_latency, beat_phase : s (see the TOML file).
+    frame_noise_std : grey levels.  frame_blur_sigma : px (``measurement="frames"``).
     init_position_std : m.  init_heading_std : rad.
     steady_state_window : s.  trials : -.
     The camera (frame rate, noise, dropouts) is :class:`fishlab.observer.CameraModel`.
@@ -117,6 +120,8 @@ class ExperimentConfig:
     control_period: float
     command_latency: float
     beat_phase: float
+    frame_noise_std: float
+    frame_blur_sigma: float
     init_position_std: float
     init_heading_std: float
     steady_state_window: float

@@ -178,7 +178,7 @@ class Reference:
         if not np.all(np.isfinite(times)):
             raise ValueError("reference times must be finite")
         if np.any(times < self.t0):
-            raise ValueError(f"reference {self.name!r} starts at t = {self.t0:g} s; got t = {times.min():g} s")
+            raise ValueError(f"reference {self.name!r} starts at t = {self.t0:g} s, not {times.min():g} s")
         return np.searchsorted(self.t_start, times, side="right") - 1
 
     def pose(self, times) -> np.ndarray:
@@ -302,7 +302,8 @@ def figure_eight_reference(radius: float | None = None, speed: float | None = No
     if not (R > 0 and u > 0):
         raise ValueError(f"figure_eight_reference: radius and speed must be > 0 (got {R}, {u})")
     lap = 2 * math.pi * R / u
-    return Reference([(0.0, u, -u / R), (lap, u, u / R)], math.pi / 2, cfg.tank_centre, 2 * lap, "figure-eight")
+    segments = [(0.0, u, -u / R), (lap, u, u / R)]
+    return Reference(segments, math.pi / 2, cfg.tank_centre, 2 * lap, "figure-eight")
 
 
 def lawnmower_reference(lane_length: float | None = None, lane_spacing: float | None = None,
@@ -322,7 +323,7 @@ def lawnmower_reference(lane_length: float | None = None, lane_spacing: float | 
     if not isinstance(n, int | np.integer) or n < 1:
         raise ValueError(f"lawnmower_reference: lanes must be a positive integer, got {n!r}")
     if not (L > 0 and s > 0 and u > 0):
-        raise ValueError(f"lawnmower_reference: lane_length, lane_spacing, speed must be > 0 (got {L}, {s}, {u})")
+        raise ValueError(f"lawnmower_reference: lane_length, lane_spacing, speed must be > 0: {L}, {s}, {u}")
     r = 0.5 * s
     t_lane, t_turn = L / u, math.pi * r / u
     segments, t = [], 0.0

@@ -1,0 +1,589 @@
+"""Closed-loop simulation of the section IV-B experiment on the fin-resolved plant.
+
+One trial (:func:`run_trial`) reproduces the experiment's loop in simulated time:
+
+* **Plant**: :func:`fishlab.model.simulate_plant` (blade-element fins, eq. 7), beat by beat.
+* **Camera**: the true pose at every camera frame (``frame_rate`` of ``data/observer.toml``,
+  30 Hz) measured by :class:`fishlab.observer.CameraModel` (marker pixel noise, dropped frames;
+  seeded), or the exact pose (``measurement="exact"``), or rendered frames located by the real
+  tracker (``measurement="frames"``, when :mod:`fishlab.camera` and :mod:`fishlab.vision` exist).
+* **Observer**: :class:`fishlab.observer.PoseObserver` (high-gain observer) turns the poses into
+  ``(X, Y, psi, v_cx, v_cy, omega_z)``. Controllers only ever see this estimate, never the true
+  state. Its heading is continuous; before it is handed over, it is moved by a multiple of
+  ``2 pi`` onto the branch nearest ``psi_r`` (the same physical heading).
+* **Control timing** (``[timing]`` of ``data/experiment.toml``): a control step every
+  ``t_s = 1 s`` at ``t_k = k t_s``, using the estimate after the frame at ``t_k``. The robot's fin
+  beats run back to back on their own grid, starting at ``beat_phase + n T_p``; a command
+  computed at ``t_k`` reaches the robot ``command_latency`` later and takes effect at the next
+  beat start, for one full beat (and every following beat until the next command). With the
+  defaults (latency 0.35 s, phase 0.5 s) every command runs over ``[t_k + 0.5, t_k + 1.5)``:
+  a modelled latency of 0.5 s. Before the first beat start the fins are still. The wall-clock
+  time of the controller does not affect simulated time (it is recorded as the solve time).
+* **Controllers**: :class:`fishlab.control.Backstepping` (outer loop + auxiliary system,
+  inner-loop allocation eq. 39, ``solver="fast"`` by default) or :class:`fishlab.control.PID`,
+  or any object implementing :class:`fishlab.control.common.Controller`.
+
+The metrics (:mod:`fishlab.metrics`) are computed from the true trajectory at the camera frame
+times over ``[0, duration]``. :func:`paper_experiment` runs the paper's five trials per controller
+from seeded "similar" initial conditions (``[initial_conditions]``): the same initial state and
+camera-noise stream for both controllers in trial ``i``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fishlab.control.common import Controller, FinCommand
+from fishlab.experiment import ExperimentConfig, experiment_config
+from fishlab.metrics import (
+    METRIC_KEYS,
+    control_effort,
+    error_score,
+    orientation_error,
+    position_error,
+    steady_state_mean,
+    wrap_angle,
+)
+from fishlab.model import BeatPair, simulate_plant
+from fishlab.observer import CameraModel, PoseObserver
+from fishlab.params import FinBeat, RobotParams
+from fishlab.reference import Reference, paper_reference
+
+__all__ = [
+    "CONTROLLERS",
+    "DEFAULT_SCALING",
+    "MEASUREMENTS",
+    "Trial",
+    "Experiment",
+    "run_trial",
+    "paper_experiment",
+    "compare",
+    "make_controller",
+    "resolve_scaling",
+    "initial_state_near",
+    "trial_seeds",
+]
+
+#: Controller names :func:`run_trial` accepts (or pass a Controller instance).
+CONTROLLERS = ("backstepping", "pid")
+#: Measurement chains: camera model noise (default), exact poses, rendered frames + tracker.
+MEASUREMENTS = ("camera", "exact", "frames")
+#: The default ``scaling`` argument: the identified scaling functions
+#: (``fishlab.scaling.default_scaling()``) when that module exists, else K = 1.
+DEFAULT_SCALING = "identified"
+
+_EPS = 1e-9
+
+
+# --- set-up helpers ---------------------------------------------------------------------------
+def resolve_scaling(scaling=DEFAULT_SCALING):
+    """``(scaling_object_or_None, description)`` for :func:`run_trial`'s ``scaling`` argument.
+
+    ``"identified"``: ``fishlab.scaling.default_scaling()`` if :mod:`fishlab.scaling` exists,
+    otherwise ``None`` (K = 1) and the description says so. ``None`` or ``"unit"``: K = 1.
+    Anything else is used as the scaling object (``factors(beat, side)``).
+    """
+    if scaling is None or (isinstance(scaling, str) and scaling == "unit"):
+        return None, "K = 1 (unscaled)"
+    if isinstance(scaling, str):
+        if scaling != DEFAULT_SCALING:
+            raise ValueError(f"scaling must be 'identified', 'unit', None or a Scaling, got {scaling!r}")
+        try:
+            module = importlib.import_module("fishlab.scaling")
+        except ModuleNotFoundError:
+            return None, "K = 1 (fishlab.scaling not available)"
+        return module.default_scaling(), "identified (fishlab.scaling.default_scaling())"
+    if not hasattr(scaling, "factors"):
+        raise ValueError("scaling must provide factors(beat, side)")
+    return scaling, repr(scaling)
+
+
+def make_controller(name: str, robot: RobotParams, scaling=None, solver: str = "fast", gains=None,
+                    sample_time: float = 1.0) -> Controller:  # fmt: skip
+    """``fishlab.control.Backstepping`` or ``fishlab.control.PID`` by name, built for ``robot``."""
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS} or a Controller instance, got {name!r}")
+    control = importlib.import_module("fishlab.control")
+    if name == "backstepping":
+        if not hasattr(control, "Backstepping"):
+            raise ValueError("fishlab.control.Backstepping is not available in this checkout")
+        return control.Backstepping(robot, gains=gains, scaling=scaling, solver=solver,
+                                    sample_time=sample_time)  # fmt: skip
+    if not hasattr(control, "PID"):
+        raise ValueError("fishlab.control.PID is not available in this checkout")
+    return control.PID(robot, gains=gains, sample_time=sample_time)
+
+
+def initial_state_near(reference: Reference, rng: np.random.Generator,
+                       config: ExperimentConfig | None = None) -> np.ndarray:  # fmt: skip
+    """A "similar" initial condition (section IV-B): at rest at the reference start plus Gaussian
+    offsets (``[initial_conditions]``: std in m for X and Y, in rad for the heading)."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("initial_state_near: rng must be a numpy.random.Generator")
+    cfg = experiment_config() if config is None else config
+    X0, Y0, psi0 = reference.pose(reference.t0)
+    dx, dy = rng.normal(0.0, cfg.init_position_std, 2)
+    dpsi = rng.normal(0.0, cfg.init_heading_std)
+    return np.array([X0 + dx, Y0 + dy, psi0 + dpsi, 0.0, 0.0, 0.0])
+
+
+def trial_seeds(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """Independent generators (initial condition, camera noise, rendered frames) of one seed."""
+    init, camera, frames = np.random.SeedSequence(seed).spawn(3)
+    return np.random.default_rng(init), np.random.default_rng(camera), np.random.default_rng(frames)
+
+
+# --- the result of one trial --------------------------------------------------------------------
+@dataclass
+class Trial:
+    """One closed-loop trial.
+
+    Attributes
+    ----------
+    controller : str
+        ``"backstepping"``, ``"pid"`` or the controller's class name.
+    reference : Reference
+    seed : int
+    duration : float
+        s; metrics cover ``[0, duration]``.
+    scaling : str
+        Description of the scaling functions the controller used.
+    measurement : str
+    initial_state : ndarray (6,)
+    t : ndarray (n,)
+        Camera frame times in s, ``0, 1/30, ...`` up to ``duration``.
+    state : ndarray (n, 6)
+        True plant state at ``t``.
+    measured : ndarray (n, 3)
+        Camera poses ``(X, Y, psi)`` (heading wrapped), NaN rows for dropped frames.
+    estimate : ndarray (n, 6)
+        Observer estimate after each frame (NaN before the first pose).
+    control_t : ndarray (m,)
+        Control sample times ``t_k`` in s.
+    commands : ndarray (m, 3)
+        ``(gamma_AR, gamma_AL, zeta)`` per control step (rad, rad, -).
+    solve_times : ndarray (m,)
+        Wall-clock time of each ``controller.step`` call in s (the whole control computation,
+        the inner-loop solve included; 0 for steps before the first pose).
+    beat_start, beat_period : ndarray (b,)
+        The executed fin beats (s).
+    beat_commands : ndarray (b, 3)
+        ``(gamma_AR, gamma_AL, zeta)`` executed in each beat.
+    wall_time : float
+        s, wall-clock time of the whole trial.
+    """
+
+    controller: str
+    reference: Reference
+    seed: int
+    duration: float
+    scaling: str
+    measurement: str
+    initial_state: np.ndarray
+    t: np.ndarray
+    state: np.ndarray
+    measured: np.ndarray
+    estimate: np.ndarray
+    control_t: np.ndarray
+    commands: np.ndarray
+    solve_times: np.ndarray
+    beat_start: np.ndarray
+    beat_period: np.ndarray
+    beat_commands: np.ndarray
+    wall_time: float
+    steady_state_window: float = 40.0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def reference_pose(self) -> np.ndarray:
+        """``(X_r, Y_r, psi_r)`` at ``t``, shape (n, 3)."""
+        return self.reference.pose(self.t)
+
+    def position_error(self) -> np.ndarray:
+        """Position error over ``t`` in m (Fig. 5)."""
+        return position_error(self.state[:, :2], self.reference_pose[:, :2])
+
+    def orientation_error(self) -> np.ndarray:
+        """Wrapped orientation error ``|psi - psi_r|`` over ``t`` in rad (Fig. 6)."""
+        return orientation_error(self.state[:, 2], self.reference_pose[:, 2])
+
+    def effort(self) -> float:
+        """Summed integrals of both fins' amplitudes over ``[0, duration]`` in rad s (Fig. 8)."""
+        if self.beat_start.size == 0:
+            return 0.0
+        return control_effort(self.beat_start, self.beat_period, self.beat_commands[:, 0],
+                              self.beat_commands[:, 1], self.duration)  # fmt: skip
+
+    def steady_state_orientation_error_deg(self) -> float:
+        """Mean orientation error over the last ``steady_state_window`` s, in deg."""
+        return math.degrees(steady_state_mean(self.t, self.orientation_error(), self.steady_state_window))
+
+    def metrics(self) -> dict[str, float]:
+        """The keys of one controller's entry in :meth:`Experiment.summary` (DESIGN.md).
+
+        ``position_error_m`` / ``_std_m``: time mean / std of the position error (m);
+        ``orientation_error_deg`` / ``_std_deg``: the same for the orientation error (deg);
+        ``effort``: rad s; ``solve_time_s``: median control-step time (s).
+        """
+        p_mean, p_std = error_score(self.position_error())
+        o_mean, o_std = error_score(self.orientation_error())
+        out = {
+            "position_error_m": p_mean,
+            "position_error_std_m": p_std,
+            "orientation_error_deg": math.degrees(o_mean),
+            "orientation_error_std_deg": math.degrees(o_std),
+            "effort": self.effort(),
+            "solve_time_s": float(np.median(self.solve_times)) if self.solve_times.size else 0.0,
+        }
+        assert tuple(out) == METRIC_KEYS
+        return out
+
+
+# --- the loop -----------------------------------------------------------------------------------
+class _Plant:
+    """The plant advanced beat by beat on its own beat grid, with a queue of pending commands."""
+
+    def __init__(self, robot: RobotParams, x0, beat_phase: float):
+        self.robot = robot
+        self.x = np.asarray(x0, dtype=float).copy()
+        self.t_sim = 0.0
+        self.phase = beat_phase
+        self.pending: deque[tuple[float, FinCommand]] = deque()
+        self.current = None  # FinCommand in force (None: fins still)
+        self.t_chunks = [np.array([0.0])]
+        self.x_chunks = [self.x[None, :].copy()]
+        self.beats: list[tuple[float, float, float, float, float]] = []
+
+    def next_beat_start(self, t: float) -> float:
+        """First beat start ``>= t`` on the grid ``phase + n T_p`` (n >= 0)."""
+        n = max(0, math.ceil((t - self.phase) / self.robot.period - _EPS))
+        return self.phase + n * self.robot.period
+
+    def schedule(self, effect_time: float, command: FinCommand) -> None:
+        self.pending.append((effect_time, command))
+
+    def advance(self, t_needed: float) -> None:
+        """Simulate whole beats until the plant has reached ``t_needed`` (s)."""
+        r = self.robot
+        while self.t_sim < t_needed - _EPS:
+            if self.t_sim < self.phase - _EPS:  # before the first beat: fins still
+                period = self.phase - self.t_sim
+                still = FinBeat(r.gamma0, 0.0, period, 1.0)
+                pair, cmd = BeatPair(still, still), (0.0, 0.0, 1.0)
+            else:
+                while self.pending and self.pending[0][0] <= self.t_sim + _EPS:
+                    self.current = self.pending.popleft()[1]
+                period = r.period
+                if self.current is None:
+                    pair, cmd = BeatPair.still(r), (0.0, 0.0, 1.0)
+                else:
+                    pair = self.current.beats(r)
+                    cmd = (self.current.gamma_AR, self.current.gamma_AL, self.current.zeta)
+            traj = simulate_plant(r, [pair], self.x, t0=self.t_sim)
+            self.t_chunks.append(traj.t[1:])
+            self.x_chunks.append(traj.x[1:])
+            self.beats.append((self.t_sim, period, *cmd))
+            self.x = traj.x[-1].copy()
+            self.t_sim = float(traj.t[-1])
+            if not np.all(np.isfinite(self.x)):
+                raise ValueError(f"plant state became non-finite at t = {self.t_sim:g} s")
+
+    def states_at(self, times, lookback: int = 4) -> np.ndarray:
+        """True states at ``times`` (within the last ``lookback`` beats), linear interpolation."""
+        tt = np.concatenate(self.t_chunks[-lookback:])
+        xx = np.concatenate(self.x_chunks[-lookback:])
+        if times.size and times[0] < tt[0] - _EPS and lookback < len(self.t_chunks):
+            return self.states_at(times, lookback * 2)
+        return np.stack([np.interp(times, tt, xx[:, j]) for j in range(6)], axis=-1)
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.concatenate(self.t_chunks), np.concatenate(self.x_chunks)
+
+
+class _FrameCamera:
+    """Rendered frames located by the real marker tracker (``measurement="frames"``):
+    :class:`fishlab.camera.SyntheticCamera` (pixel noise and blur from ``[frames]`` of
+    ``data/experiment.toml``) and :class:`fishlab.vision.MarkerTracker`."""
+
+    def __init__(self, robot: RobotParams, rng: np.random.Generator, cfg: ExperimentConfig):
+        try:
+            camera = importlib.import_module("fishlab.camera")
+            vision = importlib.import_module("fishlab.vision")
+        except ModuleNotFoundError as exc:
+            raise ValueError(f'measurement="frames" needs fishlab.camera, fishlab.vision ({exc})') from None
+        self.pose_type = vision.Pose
+        self.camera = camera.SyntheticCamera(robot=robot, noise_std=cfg.frame_noise_std,
+                                             blur_sigma=cfg.frame_blur_sigma, rng=rng)  # fmt: skip
+        self.tracker = vision.MarkerTracker(self.camera.calibration, self.camera.spec)
+
+    def measure(self, times, states, rng=None) -> np.ndarray:
+        out = np.full((len(times), 3), np.nan)
+        for i, x in enumerate(states):
+            psi = float(wrap_angle(x[2]))
+            pose = self.tracker.locate(self.camera.render(self.pose_type(float(x[0]), float(x[1]), psi)))
+            if pose is not None:
+                out[i] = (pose.x, pose.y, pose.psi)
+        return out
+
+
+def run_trial(
+    controller="backstepping",
+    reference: Reference | None = None,
+    seed: int = 0,
+    duration: float | None = None,
+    robot: RobotParams | None = None,
+    scaling=DEFAULT_SCALING,
+    initial_state=None,
+    *,
+    plant_robot: RobotParams | None = None,
+    measurement: str = "camera",
+    solver: str = "fast",
+    gains=None,
+    camera: CameraModel | None = None,
+    observer_epsilon: float | None = None,
+    config: ExperimentConfig | None = None,
+) -> Trial:
+    """Run one closed-loop trial on the fin-resolved plant (see the module docstring).
+
+    Parameters
+    ----------
+    controller : {"backstepping", "pid"} or Controller
+        A name builds the controller for ``robot`` (Backstepping with ``scaling``, ``solver``,
+        ``gains``; PID with ``gains``); an instance is ``reset()`` and used as is.
+    reference : Reference, optional
+        Default :func:`fishlab.reference.paper_reference`.
+    seed : int
+        Seeds the initial condition (when ``initial_state`` is None) and the camera noise.
+    duration : float, optional
+        s; default ``reference.duration`` (the paper's: ``duration`` of ``data/experiment.toml``).
+    robot : RobotParams, optional
+        The controller's model; default :meth:`RobotParams.paper`.
+    scaling : "identified" (default), "unit", None or Scaling
+        The controller's scaling functions, see :func:`resolve_scaling`.
+    initial_state : array_like (6,), optional
+        Default: :func:`initial_state_near` the reference start.
+    plant_robot : RobotParams, optional
+        The simulated robot (default ``robot``); differ for model-mismatch studies.
+    measurement : {"camera", "exact", "frames"}
+        ``"camera"``: :meth:`CameraModel.measure` (marker noise, dropouts); ``"exact"``: the true
+        pose (the observer still estimates the velocities); ``"frames"``: every frame rendered
+        by :class:`fishlab.camera.SyntheticCamera` and located by
+        :class:`fishlab.vision.MarkerTracker` (slow: about 30 x duration frames).
+    solver : str
+        Backstepping's allocation solver (``"fast"``; ``"ga"`` is the paper's GA).
+    camera : CameraModel, optional
+        Default :meth:`CameraModel.default` (frame rate, noise, dropouts).
+    observer_epsilon : float, optional
+        High-gain observer parameter in s (default ``data/observer.toml``).
+
+    Returns
+    -------
+    Trial
+    """
+    wall = time.perf_counter()
+    cfg = experiment_config() if config is None else config
+    robot = RobotParams.paper() if robot is None else robot
+    plant_robot = robot if plant_robot is None else plant_robot
+    if not isinstance(robot, RobotParams) or not isinstance(plant_robot, RobotParams):
+        raise ValueError("robot and plant_robot must be RobotParams")
+    if abs(plant_robot.period - robot.period) > 1e-12:
+        raise ValueError("robot and plant_robot must share the fin-beat period")
+    reference = paper_reference(cfg) if reference is None else reference
+    if not isinstance(reference, Reference):
+        raise ValueError("reference must be a fishlab.reference.Reference")
+    duration = reference.duration if duration is None else float(duration)
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be > 0 s, got {duration!r}")
+    if reference.t0 != 0.0:
+        raise ValueError("run_trial: the reference must start at t = 0")
+    if measurement not in MEASUREMENTS:
+        raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {measurement!r}")
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    rng_init, rng_camera, rng_frames = trial_seeds(int(seed))
+    if initial_state is None:
+        x0 = initial_state_near(reference, rng_init, cfg)
+    else:
+        x0 = np.asarray(initial_state, dtype=float)
+        if x0.shape != (6,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"initial_state must be 6 finite numbers, got {initial_state!r}")
+    t_s = cfg.control_period
+    if isinstance(controller, str):
+        name = controller
+        scaling_obj, scaling_name = resolve_scaling(scaling)
+        ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s)
+    else:
+        if not (hasattr(controller, "step") and hasattr(controller, "reset")):
+            raise ValueError("controller must be a name in CONTROLLERS or have reset() and step()")
+        name, ctrl = type(controller).__name__, controller
+        scaling_name = getattr(controller, "scaling_description", "set by the controller")
+    ctrl.reset()
+
+    camera = CameraModel.default() if camera is None else camera
+    sensor = _FrameCamera(plant_robot, rng_frames, cfg) if measurement == "frames" else camera
+    observer = PoseObserver(epsilon=observer_epsilon)
+    frame_dt = 1.0 / camera.frame_rate
+    n_frames = math.floor(duration / frame_dt + _EPS) + 1
+    frame_t = np.arange(n_frames) * frame_dt
+    n_ctrl = math.ceil(duration / t_s - _EPS)
+    control_t = np.arange(n_ctrl) * t_s
+
+    plant = _Plant(plant_robot, x0, cfg.beat_phase)
+    measured = np.full((n_frames, 3), np.nan)
+    estimate = np.full((n_frames, 6), np.nan)
+    commands = np.zeros((n_ctrl, 3))
+    solve_times = np.zeros(n_ctrl)
+    next_frame = 0
+    seen_pose = False
+
+    def feed_frames(t_until: float) -> None:
+        nonlocal next_frame, seen_pose
+        stop = int(np.searchsorted(frame_t, t_until + _EPS, side="right"))
+        if stop <= next_frame:
+            return
+        idx = slice(next_frame, stop)
+        plant.advance(frame_t[stop - 1])
+        truth = plant.states_at(frame_t[idx])
+        if measurement == "exact":
+            poses = truth[:, :3].copy()
+            poses[:, 2] = wrap_angle(poses[:, 2])
+        else:
+            poses = sensor.measure(frame_t[idx], truth, rng_camera)
+        measured[idx] = poses
+        for i in range(next_frame, stop):
+            pose = measured[i]
+            missing = bool(np.isnan(pose[0]))
+            est = observer.update(frame_t[i], None if missing else pose)
+            seen_pose = seen_pose or not missing
+            if seen_pose:
+                estimate[i] = est.state()
+        next_frame = stop
+
+    for k, t_k in enumerate(control_t):
+        feed_frames(t_k)
+        ref = reference.sample(t_k)
+        last = estimate[next_frame - 1]
+        if np.isnan(last[0]):  # no pose seen yet: the robot waits with its fins still
+            command, step_time = FinCommand.neutral(), 0.0
+        else:
+            x_hat = last.copy()
+            x_hat[2] = ref.psi_r + float(wrap_angle(x_hat[2] - ref.psi_r))
+            tic = time.perf_counter()
+            command = ctrl.step(float(t_k), x_hat, ref)
+            step_time = time.perf_counter() - tic
+            if not isinstance(command, FinCommand):
+                raise ValueError(f"controller returned {type(command).__name__}, expected FinCommand")
+            for beat, side in ((robot.beat(command.gamma_AR, command.zeta), "right"),
+                               (robot.beat(command.gamma_AL, command.zeta), "left")):  # fmt: skip
+                robot.check_beat(beat, f"{name} command at t = {t_k:g} s ({side} fin)")
+        commands[k] = (command.gamma_AR, command.gamma_AL, command.zeta)
+        solve_times[k] = step_time
+        plant.schedule(plant.next_beat_start(t_k + cfg.command_latency), command)
+    feed_frames(duration)
+    plant.advance(duration)
+
+    t_all, x_all = plant.trajectory()
+    state = np.stack([np.interp(frame_t, t_all, x_all[:, j]) for j in range(6)], axis=-1)
+    beats = np.array(plant.beats) if plant.beats else np.zeros((0, 5))
+    return Trial(
+        controller=name, reference=reference, seed=int(seed), duration=duration, scaling=scaling_name,
+        measurement=measurement, initial_state=x0, t=frame_t, state=state, measured=measured,
+        estimate=estimate, control_t=control_t, commands=commands, solve_times=solve_times,
+        beat_start=beats[:, 0], beat_period=beats[:, 1], beat_commands=beats[:, 2:5],
+        wall_time=time.perf_counter() - wall, steady_state_window=min(cfg.steady_state_window, duration),
+        info={"beat_phase": cfg.beat_phase, "command_latency": cfg.command_latency, "control_period": t_s,
+              "frame_rate": camera.frame_rate, "plant_robot": plant_robot, "robot": robot},
+    )  # fmt: skip
+
+
+# --- several trials -------------------------------------------------------------------------------
+@dataclass
+class Experiment:
+    """Trials per controller (:func:`paper_experiment`, :func:`compare`).
+
+    Attributes
+    ----------
+    trials : dict
+        ``{controller name: [Trial, ...]}``.
+    label : str
+    """
+
+    trials: dict[str, list[Trial]]
+    label: str = "paper"
+
+    @property
+    def controllers(self) -> list[str]:
+        """Controller names in run order."""
+        return list(self.trials)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """``{controller: {metric: mean over trials}}`` with the keys of :meth:`Trial.metrics`."""
+        out = {}
+        for name, trials in self.trials.items():
+            rows = [tr.metrics() for tr in trials]
+            out[name] = {key: float(np.mean([r[key] for r in rows])) for key in METRIC_KEYS}
+        return out
+
+    def steady_state_orientation_error_deg(self, controller: str) -> float:
+        """Mean over trials of :meth:`Trial.steady_state_orientation_error_deg`."""
+        return float(np.mean([tr.steady_state_orientation_error_deg() for tr in self.trials[controller]]))
+
+    def mean_curve(self, controller: str, kind: str = "position") -> tuple[np.ndarray, np.ndarray]:
+        """``(t, error averaged across trials)``: position in m (Fig. 5) or orientation in rad (Fig. 6)."""
+        if kind not in ("position", "orientation"):
+            raise ValueError(f"kind must be 'position' or 'orientation', got {kind!r}")
+        trials = self.trials[controller]
+        curves = [tr.position_error() if kind == "position" else tr.orientation_error() for tr in trials]
+        n = min(len(c) for c in curves)
+        return trials[0].t[:n], np.mean([c[:n] for c in curves], axis=0)
+
+    def wall_time(self) -> float:
+        """Total wall-clock seconds of all trials."""
+        return float(sum(tr.wall_time for trs in self.trials.values() for tr in trs))
+
+
+def compare(controllers=CONTROLLERS, trials: int | None = None, seed: int = 0, progress: bool = True,
+            label: str = "paper", **trial_kwargs) -> Experiment:  # fmt: skip
+    """Run ``trials`` trials of each controller (trial ``i`` uses seed ``seed + i`` for every
+    controller: the same initial condition and camera noise).
+
+    ``controllers``: names (``"backstepping"``, ``"pid"``), or a dict ``{label: name or
+    Controller}``. ``trial_kwargs`` go to :func:`run_trial` (reference, duration, robot,
+    plant_robot, scaling, measurement, ...). ``trials`` defaults to ``[experiment] trials`` (5).
+    A tqdm bar shows the trials when ``progress``.
+    """
+    cfg = trial_kwargs.get("config") or experiment_config()
+    n = int(cfg.trials) if trials is None else trials
+    if not isinstance(n, int | np.integer) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"trials must be a positive integer, got {trials!r}")
+    if not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if isinstance(controllers, str):
+        controllers = [controllers]
+    named = dict(controllers) if isinstance(controllers, dict) else {c: c for c in controllers}
+    if not named:
+        raise ValueError("compare: no controller given")
+    jobs = [(label_, i) for label_ in named for i in range(n)]
+    if progress:
+        from tqdm.auto import tqdm
+
+        jobs = tqdm(jobs, desc=f"trials ({label})", unit="trial")
+    out: dict[str, list[Trial]] = {c: [] for c in named}
+    for c, i in jobs:
+        out[c].append(run_trial(named[c], seed=int(seed) + i, **trial_kwargs))
+    return Experiment(out, label)
+
+
+def paper_experiment(trials: int | None = None, seed: int = 0, progress: bool = True,
+                     **trial_kwargs) -> Experiment:  # fmt: skip
+    """The section IV-B experiment: ``trials`` (default 5) per controller on the paper's reference.
+
+    Returns an :class:`Experiment`; ``.summary()`` gives ``{"backstepping": {...}, "pid": {...}}``.
+    """
+    return compare(CONTROLLERS, trials=trials, seed=seed, progress=progress, label="paper", **trial_kwargs)
