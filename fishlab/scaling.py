@@ -783,7 +783,7 @@ def _git_commit() -> str:
             ["git", "rev-parse", "HEAD"], cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10
         )
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "fishlab", "data/robot.toml"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "fishlab", "data/robot.toml"],
             cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10,
         )  # fmt: skip
     except (OSError, subprocess.SubprocessError):
