@@ -1,0 +1,221 @@
+"""Scaling functions (eq. 10): steady-state solver, regression, file, IdentifiedScaling."""
+
+import functools
+import hashlib
+import math
+import re
+
+import numpy as np
+import pytest
+
+from fishlab import scaling as sc
+from fishlab.fins import averaged_fin_forces_array
+from fishlab.model import BeatPair, fin_inputs, simulate_averaged
+from fishlab.params import DATA_DIR, ParameterError, RobotParams
+
+
+class ConstantScaling:
+    """A known, pattern-independent scaling (the synthetic "truth")."""
+
+    def __init__(self, k):
+        self.k = tuple(float(v) for v in k)
+
+    def factors(self, beat, side):
+        return self.k
+
+
+def _single(robot, amp_deg, zeta):
+    return BeatPair(robot.beat(math.radians(amp_deg), zeta), robot.beat(0.0, 1.0))
+
+
+# --- file ------------------------------------------------------------------------------------------
+def test_committed_file_loads_and_matches_robot_file():
+    scaling = sc.load_scaling()
+    assert scaling.source == str(sc.SCALING_FILE)
+    assert scaling.gamma0 == pytest.approx(math.radians(45.0))
+    assert np.array(scaling.coefficients).shape == (3, len(sc.FEATURES))
+    # the provenance names the robot file the scaling was identified for; stale if it changed
+    text = sc.SCALING_FILE.read_text()
+    sha = re.search(r'robot_sha256 = "([0-9a-f]+)"', text).group(1)
+    assert sha == hashlib.sha256((DATA_DIR / "robot.toml").read_bytes()).hexdigest()
+    assert sc.default_scaling() is sc.default_scaling()
+    assert sc.default_scaling() == scaling
+
+
+def _broken(tmp_path, old, new):
+    text = sc.SCALING_FILE.read_text()
+    assert old in text
+    path = tmp_path / "scaling.toml"
+    path.write_text(text.replace(old, new, 1))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("[validity]", "[validty]", r"unknown section \[validty\]"),
+        ("zeta_max = 3.5\n", "zeta_max = 3.5\nzeta_mid = 1.0\n", r"\[validity\] unknown key 'zeta_mid'"),
+        ("period = 1.0\n", "", r"\[validity\] missing key 'period'"),
+        ("period = 1.0\n", 'period = "1 s"\n', r"\[validity\] period .* expected float"),
+        ("period = 1.0\n", "period = -1.0\n", r"\[validity\] period"),
+        ('features = ["1", "x"', 'features = ["x", "1"', r"\[model\] features"),
+        ("K_m = [", "K_m = [nan, ", r"\[coefficients\] K_m"),
+        ("K_fy = [", "K_fy = [1.0, ", r"\[coefficients\] K_fy must be 8"),
+        ("zeta_min = 0.2857142857142857", "zeta_min = 1.5", r"zeta_min < 1 < zeta_max"),
+    ],
+)
+def test_bad_file_raises_parameter_error_naming_file_and_key(tmp_path, old, new, message):
+    path = _broken(tmp_path, old, new)
+    with pytest.raises(ParameterError, match=message) as info:
+        sc.load_scaling(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_and_invalid_toml(tmp_path):
+    with pytest.raises(ParameterError, match="file not found"):
+        sc.load_scaling(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[provenance\n")
+    with pytest.raises(ParameterError, match="not valid TOML"):
+        sc.load_scaling(bad)
+
+
+# --- IdentifiedScaling -----------------------------------------------------------------------------
+def test_factors_finite_over_the_bounds_box_and_symmetric(robot):
+    scaling = sc.default_scaling()
+    for gA in np.linspace(0.0, robot.amplitude_max, 17):
+        for zeta in np.geomspace(robot.zeta_min, robot.zeta_max, 25):
+            beat = robot.beat(float(gA), float(zeta))
+            right = scaling.factors(beat, "right")
+            assert all(math.isfinite(k) for k in right)
+            assert scaling.factors(beat, "left") == right
+    grid = scaling.values(np.linspace(0, robot.amplitude_max, 50)[:, None], np.geomspace(0.2857, 3.5, 60))
+    assert grid.shape == (3, 50, 60) and np.all(np.isfinite(grid))
+
+
+def test_factors_reject_patterns_outside_the_identified_box(robot):
+    scaling = sc.default_scaling()
+    with pytest.raises(ValueError, match="gamma0"):
+        scaling.factors(sc.robot_at_bias(robot, math.radians(30)).beat(0.2, 2.0), "right")
+    with pytest.raises(ValueError, match="zeta"):
+        scaling.factors(robot.beat(0.2, 4.0), "right")
+    with pytest.raises(ValueError, match="gammaA"):
+        scaling.factors(robot.beat(math.radians(41), 2.0), "right")
+    with pytest.raises(ValueError, match="side"):
+        scaling.factors(robot.beat(0.2, 2.0), "up")
+    with pytest.raises(ParameterError, match="coefficients"):
+        sc.IdentifiedScaling(((1.0,),) * 3, 0.7, 1.0, 0.7, 0.3, 3.5)
+
+
+# --- steady states and point values ----------------------------------------------------------------
+def test_steady_state_solver_recovers_a_known_scaling(robot):
+    known = (0.7, 1.3, 0.4)
+    model = functools.partial(simulate_averaged, scaling=ConstantScaling(known))
+    pair = _single(robot, 30.0, 2.5)
+    steady = sc.steady_state(robot, pair, model, tol=1e-10)
+    assert steady.change < 1e-10 and steady.beats > 3
+    point = sc.point_factors(robot, pair, steady.velocity)
+    np.testing.assert_allclose(point.as_tuple(), known, rtol=1e-5)
+    # symmetric two-fin run: only K_fx is excited
+    both = BeatPair(pair.right, pair.right)
+    steady = sc.steady_state(robot, both, model, tol=1e-10)
+    point = sc.point_factors(robot, both, steady.velocity)
+    assert point.K_fx == pytest.approx(known[0], rel=1e-5)
+    assert point.K_fy is None and point.K_m is None
+    with pytest.raises(ValueError, match="different patterns"):
+        sc.point_factors(robot, BeatPair(pair.right, robot.beat(0.1, 2.5)), steady.velocity)
+
+
+def test_steady_state_is_the_averaged_equilibrium(robot):
+    scaling = sc.default_scaling()
+    pair = BeatPair(robot.beat(0.5, 3.0), robot.beat(0.2, 3.0))
+    march = sc.steady_state(robot, pair, functools.partial(simulate_averaged, scaling=scaling), tol=1e-11,
+                            max_beats=3000)  # fmt: skip
+    root = sc.averaged_equilibrium(robot, pair, scaling)
+    np.testing.assert_allclose(march.velocity, root, atol=1e-7)
+
+
+def test_steady_state_errors(robot):
+    pair = _single(robot, 30.0, 2.5)
+    with pytest.raises(RuntimeError, match="no periodic steady state"):
+        sc.steady_state(robot, pair, max_beats=2)
+    with pytest.raises(ValueError):
+        sc.steady_state(robot, pair, tol=0.0)
+    with pytest.raises(ValueError):
+        sc.steady_state(robot, "pair")
+    with pytest.raises(ValueError):
+        sc.ScalingGrid((0.3,), (1.0,), (0.0,))
+    with pytest.raises(ValueError):
+        sc.ScalingGrid((0.0,), (2.0,), (0.0,))
+
+
+def test_plant_steady_state_is_periodic_and_deterministic(robot):
+    pair = _single(robot, 25.0, 0.5)
+    a = sc.steady_state(robot, pair)
+    b = sc.steady_state(robot, pair)
+    assert a.change < 1e-7
+    np.testing.assert_array_equal(a.velocity, b.velocity)
+    assert a.velocity[0] < 0  # zeta < 1 swims backward
+
+
+# --- regression ------------------------------------------------------------------------------------
+def test_fit_recovers_known_polynomial_coefficients(robot):
+    rng = np.random.default_rng(3)
+    coef = np.array([[0.3, -0.2, 0.1, 0.05, 0.4, -0.1, -0.1, -0.2],
+                     [0.3, -0.3, 0.2, 0.02, 0.3, 0.01, 0.1, -0.2],
+                     [0.05, -0.1, 0.1, 0.0, 0.05, 0.0, -0.05, 0.0]])  # fmt: skip
+    coef = coef + 0.01 * rng.standard_normal(coef.shape)
+    truth = sc.IdentifiedScaling.from_coefficients(coef, robot)
+    grid = sc.default_grid(robot, coarse=True)
+    runs = []
+    for pair in grid.pairs(robot):
+        v = sc.averaged_equilibrium(robot, pair, truth)
+        runs.append(sc.ScalingRun(pair, sc.SteadyState(v, v, 1, 0.0)))
+    fit = sc.fit_scaling(runs, robot)
+    np.testing.assert_allclose(fit.coefficients, coef, atol=1e-8)
+    stats = sc.evaluate_fit(runs, robot, fit.scaling(robot))
+    assert stats["K_fx_r2"] > 1 - 1e-9 and stats["K_m_r2"] > 1 - 1e-9
+    assert stats["speed_nrmse"] < 1e-6 and stats["omega_nrmse"] < 1e-6
+    # the inputs of the fitted model equal the truth's, fin by fin
+    pair = grid.pairs(robot)[5]
+    np.testing.assert_allclose(fin_inputs(pair, robot, fit.scaling(robot)), fin_inputs(pair, robot, truth))
+
+
+def test_regeneration_reproduces_the_committed_file(robot, tmp_path):
+    """``python -m fishlab.scaling --write`` is deterministic: same numbers as the committed file."""
+    text = sc.write_scaling(tmp_path / "fresh.toml", robot)
+    committed = sc.SCALING_FILE.read_text()
+
+    def numbers(t):
+        return [line for line in t.splitlines() if not line.startswith(("generated", "commit"))]
+
+    assert numbers(text) == numbers(committed)
+    fresh = sc.load_scaling(tmp_path / "fresh.toml")
+    assert fresh.coefficients == sc.load_scaling().coefficients
+
+
+def test_coarse_grid_agrees_with_committed_scaling(robot):
+    fit, runs = sc.identify_scaling(robot, sc.default_grid(robot, coarse=True))
+    assert len(runs) == 72
+    coarse, committed = fit.scaling(robot), sc.default_scaling()
+    gA = np.linspace(0.25, 1.0, 7)[:, None] * robot.amplitude_max
+    zeta = np.geomspace(robot.zeta_min, robot.zeta_max, 9)
+    force = np.abs(np.array(averaged_fin_forces_array(robot.gamma0, gA, robot.period, zeta, robot)))
+    diff = np.abs(coarse.values(gA, zeta) - committed.values(gA, zeta)) * force
+    assert np.all(diff.max(axis=(1, 2)) < 0.1 * force.max(axis=(1, 2)))
+
+
+def test_identified_model_beats_unit_scaling_on_a_held_out_pattern(robot):
+    pair = sc.validation_pairs(robot)[4]
+    cmp = sc.compare_trajectories(robot, pair, sc.default_scaling(), duration=20.0)
+    assert cmp.ratio < 0.5
+    assert cmp.error_unit[0] == 0.0 and cmp.error_identified[0] == 0.0
+    with pytest.raises(ValueError):
+        sc.compare_trajectories(robot, pair, sc.default_scaling(), duration=2.5)
+
+
+def test_robot_at_bias_limits_amplitude(robot):
+    r30 = sc.robot_at_bias(robot, math.radians(30))
+    assert r30.amplitude_max == pytest.approx(math.radians(30))
+    assert sc.robot_at_bias(robot, math.radians(60)).amplitude_max == pytest.approx(robot.amplitude_max)
+    assert isinstance(r30, RobotParams)
