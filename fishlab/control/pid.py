@@ -355,7 +355,7 @@ class PID:
         u = demand(trial)
         g_R, g_L, v1, v2, sat_R, sat_L = self._allocate(u[0], u[1], sign)
         held = [False, False]
-        if self.anti_windup == "clamp":
+        if self.anti_windup == "clamp" and (sat_R or sat_L):  # (u - v is rounding noise otherwise)
             realised = (v1, v2)
             for i in range(2):
                 if gains[i][1] > 0.0 and (u[i] - realised[i]) * errors[i] > 0.0:

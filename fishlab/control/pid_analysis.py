@@ -1,0 +1,293 @@
+"""Linear analysis of the PID baseline (section IV-B) with python-control (notebook 05).
+
+The averaged model (10) is linearised about steady straight swimming (:func:`swimming_point`,
+:func:`linearize`). At that point it splits into a surge subsystem ``(X, v_cx)`` driven by
+``u_p1 = gamma_AR + gamma_AL`` and a lateral subsystem ``(psi, v_cy, omega_z)`` driven by
+``u_p2 = gamma_AR - gamma_AL`` (:func:`pid_plants`). For a reference point far ahead on the body
+x axis, ``r_e = d - X`` and ``phi_e = -psi`` to first order, so each PID closes a unity
+negative-feedback loop around its plant. The fin command is held over each 1 s beat, so the plants
+are discretised with a zero-order hold at ``t_s`` (:func:`control.c2d`), which is exactly what the
+averaged model sees; the PIDs are the discrete laws of :mod:`fishlab.control.pid`
+(:func:`pid_transfer_function`). :func:`ultimate_gain` finds the Ziegler-Nichols ultimate gain and
+period of a sampled plant under proportional control, :func:`ziegler_nichols` the classic
+closed-loop ZN PID gains, and :func:`closed_loop_averaged` runs any controller on the averaged
+model, one command per beat.
+
+``import control`` happens inside the functions that need it, so ``import fishlab.control``
+stays light.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishlab.control.common import FinCommand
+from fishlab.model import (
+    BeatPair,
+    Scaling,
+    Trajectory,
+    averaged_rhs,
+    body_terms,
+    fin_inputs,
+    simulate_averaged,
+)
+from fishlab.params import RobotParams
+
+__all__ = [
+    "SwimmingPoint",
+    "UltimateGain",
+    "swimming_point",
+    "linearize",
+    "pid_plants",
+    "pid_transfer_function",
+    "closed_loop_poles",
+    "ultimate_gain",
+    "ziegler_nichols",
+    "closed_loop_averaged",
+]
+
+#: State indices of the surge and lateral subsystems in ``(X, Y, psi, v_cx, v_cy, omega_z)``.
+SURGE = (0, 3)
+LATERAL = (2, 4, 5)
+
+
+@dataclass(frozen=True)
+class SwimmingPoint:
+    """Steady straight forward swimming with both fins beating alike.
+
+    Attributes
+    ----------
+    amplitude : float   rad, ``gamma_AR = gamma_AL``
+    zeta : float        ``zeta_f`` of both fins
+    speed : float       m/s, steady surge ``v_cx`` where ``f1(v, 0, 0) + u1 = 0``
+    state : ndarray     ``(0, 0, 0, speed, 0, 0)``
+    u : ndarray         fin inputs ``(u1, u2, u3)`` of eq. (19)-(21) at this point
+    """
+
+    amplitude: float
+    zeta: float
+    speed: float
+    state: np.ndarray
+    u: np.ndarray
+
+
+def swimming_point(
+    robot: RobotParams, amplitude: float, zeta: float | None = None, scaling: Scaling | None = None
+) -> SwimmingPoint:
+    """Steady straight swimming of the averaged model (10) for equal fin beats.
+
+    Parameters
+    ----------
+    robot : RobotParams
+    amplitude : float
+        ``gamma_A`` of both fins in rad, in ``(0, amplitude_max]``.
+    zeta : float, optional
+        ``zeta_f`` (> 1 for forward thrust); default ``robot.zeta_max``.
+    scaling : Scaling, optional
+        K = 1 when None.
+
+    Returns
+    -------
+    SwimmingPoint
+        The surge speed solves ``f1(v, 0, 0) + u1 = 0`` (eq. 8, 10): ``v = sqrt(m1 u1 / c1)``.
+    """
+    zeta = robot.zeta_max if zeta is None else float(zeta)
+    if not (math.isfinite(amplitude) and 0.0 < amplitude <= robot.amplitude_max):
+        raise ValueError(f"amplitude = {amplitude!r} rad must be in (0, amplitude_max]")
+    pair = BeatPair(robot.beat(amplitude, zeta), robot.beat(amplitude, zeta))
+    u = fin_inputs(pair, robot, scaling)
+    if not u[0] > 0.0:
+        raise ValueError(f"zeta = {zeta!r} gives no forward thrust (u1 = {u[0]!r} m/s^2)")
+    speed = math.sqrt(robot.m1 * u[0] / robot.c1)
+    state = np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0])
+    return SwimmingPoint(float(amplitude), zeta, speed, state, u)
+
+
+def linearize(robot: RobotParams, point: SwimmingPoint, scaling: Scaling | None = None, step: float = 1e-6):
+    """Jacobians of the averaged model (10) at ``point`` by central differences.
+
+    Returns
+    -------
+    A : ndarray, shape (6, 6)
+        ``d(dx/dt)/dx``.
+    B : ndarray, shape (6, 2)
+        ``d(dx/dt)/d(u_p1, u_p2)`` with ``gamma_AR = (u_p1 + u_p2)/2``,
+        ``gamma_AL = (u_p1 - u_p2)/2`` (section IV-B), same ``zeta``; rad^-1 units of the state rates.
+    """
+    x0, u0 = point.state, point.u
+    A = np.zeros((6, 6))
+    for j in range(6):
+        h = step * max(1.0, abs(x0[j]))
+        e = np.zeros(6)
+        e[j] = h
+        A[:, j] = (averaged_rhs(x0 + e, u0, robot) - averaged_rhs(x0 - e, u0, robot)) / (2.0 * h)
+
+    def u_of(g_R, g_L):
+        return fin_inputs(BeatPair(robot.beat(g_R, point.zeta), robot.beat(g_L, point.zeta)), robot, scaling)
+
+    g = point.amplitude
+    h = step * max(1.0, g)
+    du_dgR = (u_of(g + h, g) - u_of(g - h, g)) / (2.0 * h)
+    du_dgL = (u_of(g, g + h) - u_of(g, g - h)) / (2.0 * h)
+    du_dup = np.column_stack([0.5 * (du_dgR + du_dgL), 0.5 * (du_dgR - du_dgL)])
+    B = np.zeros((6, 2))
+    B[3:, :] = du_dup  # u enters the velocity rates additively (eq. 22)
+    return A, B
+
+
+def pid_plants(A: np.ndarray, B: np.ndarray, coupling_tol: float = 1e-8):
+    """The two single-loop plants the PIDs see, as continuous ``control.StateSpace``.
+
+    ``P1``: ``u_p1`` (rad) to the distance swum along the body x axis, ``X`` (m), states
+    ``(X, v_cx)``; ``P2``: ``u_p2`` (rad) to the heading ``psi`` (rad), states
+    ``(psi, v_cy, omega_z)``. Raises ``ValueError`` if the two subsystems are coupled (any cross
+    entry of ``A`` or ``B`` above ``coupling_tol``), which is true at straight, symmetric swimming.
+    """
+    import control
+
+    s, lat = list(SURGE), list(LATERAL)
+    cross = max(
+        np.abs(A[np.ix_(s, lat)]).max(), np.abs(A[np.ix_(lat, s)]).max(),
+        abs(B[s, 1]).max(), abs(B[lat, 0]).max(),
+    )  # fmt: skip
+    if cross > coupling_tol:
+        raise ValueError(f"surge and lateral subsystems are coupled (largest cross term {cross:.3g})")
+    P1 = control.ss(A[np.ix_(s, s)], B[s, 0:1], [[1.0, 0.0]], [[0.0]])
+    P2 = control.ss(A[np.ix_(lat, lat)], B[lat, 1:2], [[1.0, 0.0, 0.0]], [[0.0]])
+    return P1, P2
+
+
+def pid_transfer_function(kp: float, ki: float, kd: float, ts: float):
+    """The discrete PID law of :class:`fishlab.control.PID` as a ``control.TransferFunction``.
+
+    ``C(z) = K_P + K_I t_s z/(z - 1) + K_D (z - 1)/(t_s z)`` (backward-Euler integral including the
+    current sample, backward-difference derivative), sample time ``ts`` in s.
+    """
+    import control
+
+    for name, value in (("kp", kp), ("ki", ki), ("kd", kd)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} = {value!r} must be finite and >= 0")
+    if not (math.isfinite(ts) and ts > 0):
+        raise ValueError(f"ts = {ts!r} s must be > 0")
+    num = [kp * ts + ki * ts**2 + kd, -kp * ts - 2.0 * kd, kd]
+    den = [ts, -ts, 0.0]
+    return control.tf(num, den, ts)
+
+
+def closed_loop_poles(loop) -> np.ndarray:
+    """Poles of ``L / (1 + L)`` for a SISO discrete loop transfer function ``L``."""
+    import control
+
+    L = control.tf(loop)
+    num, den = np.atleast_1d(L.num[0][0]), np.atleast_1d(L.den[0][0])
+    n = max(len(num), len(den))
+    char = np.pad(den, (n - len(den), 0)) + np.pad(num, (n - len(num), 0))
+    return np.roots(np.trim_zeros(char, "f"))
+
+
+@dataclass(frozen=True)
+class UltimateGain:
+    """Proportional-control stability of a sampled plant (Ziegler-Nichols closed-loop method).
+
+    Attributes
+    ----------
+    k_low : float or None    smallest stabilising gain (0 if stable from K -> 0+), None if none
+    k_u : float or None      ultimate gain: the loop oscillates at K = k_u; None if never stable
+    period_u : float or None ultimate period T_u in s (2 pi / oscillation frequency at k_u)
+    pole_u : complex or None the closed-loop pole on the unit circle at k_u
+    """
+
+    k_low: float | None
+    k_u: float | None
+    period_u: float | None
+    pole_u: complex | None
+
+
+def ultimate_gain(plant_d, k_min: float = 1e-6, k_max: float = 1e6, n: int = 1201) -> UltimateGain:
+    """Ultimate gain and period of ``K * plant_d`` in unity negative feedback.
+
+    Scans ``K`` over ``logspace(k_min, k_max, n)``, then bisects the upper end of the stable range
+    to 1e-10 relative; ``T_u = 2 pi t_s / |arg z_u|`` from the closed-loop pole ``z_u`` that reaches
+    the unit circle there.
+    """
+    import control
+
+    ts = plant_d.dt
+    if not (isinstance(ts, int | float) and ts > 0):
+        raise ValueError("ultimate_gain: plant_d must be a discrete-time system with dt > 0")
+    P = control.tf(plant_d)
+
+    def radius(k):
+        return np.abs(closed_loop_poles(k * P)).max()
+
+    ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
+    stable = np.array([radius(k) < 1.0 for k in ks])
+    if not stable.any():
+        return UltimateGain(None, None, None, None)
+    first = int(np.argmax(stable))
+    last = first + int(np.argmin(stable[first:])) - 1 if not stable[first:].all() else n - 1
+    k_low = 0.0 if first == 0 else float(ks[first])
+    if last == n - 1:
+        return UltimateGain(k_low, None, None, None)
+    lo, hi = ks[last], ks[last + 1]
+    while hi - lo > 1e-10 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+    poles = closed_loop_poles(hi * P)
+    pole = complex(poles[np.argmax(np.abs(poles))])
+    angle = abs(np.angle(pole))
+    period = 2.0 * math.pi * ts / angle if angle > 1e-9 else None
+    return UltimateGain(k_low, float(hi), period, pole)
+
+
+def ziegler_nichols(k_u: float, period_u: float) -> tuple[float, float, float]:
+    """Classic Ziegler-Nichols closed-loop PID: ``K_P = 0.6 K_u``, ``T_i = T_u/2``, ``T_d = T_u/8``.
+
+    Returns ``(K_P, K_I, K_D) = (0.6 K_u, 1.2 K_u / T_u, 0.075 K_u T_u)`` (units of ``K_u``, times
+    1/s and s).
+    """
+    if not (math.isfinite(k_u) and k_u > 0 and math.isfinite(period_u) and period_u > 0):
+        raise ValueError(f"ziegler_nichols: need K_u > 0 and T_u > 0 s, got {k_u!r}, {period_u!r}")
+    return 0.6 * k_u, 1.2 * k_u / period_u, 0.075 * k_u * period_u
+
+
+def closed_loop_averaged(
+    controller, robot: RobotParams, reference, state0, steps: int, t0: float = 0.0,
+    scaling: Scaling | None = None, dt: float = 0.01,
+) -> tuple[Trajectory, list[FinCommand], np.ndarray]:  # fmt: skip
+    """Run ``controller`` on the averaged model (10), one command per fin beat.
+
+    At each sample ``t_k = t0 + k T_p`` the controller reads the exact averaged-model state and
+    ``reference.sample(t_k)``; its command's beats are held for one period while
+    :func:`fishlab.model.simulate_averaged` integrates (RK4, step ``dt``).
+
+    Returns
+    -------
+    trajectory : Trajectory
+        Every integration step.
+    commands : list of FinCommand
+        One per sample.
+    samples : ndarray, shape (steps + 1, 6)
+        The state at each sample time (the last one after the final beat).
+    """
+    if not (isinstance(steps, int) and steps >= 1):
+        raise ValueError(f"steps = {steps!r} must be an integer >= 1")
+    x = np.asarray(state0, dtype=float).copy()
+    body_terms(x[3], x[4], x[5], robot)  # validates finiteness
+    t = float(t0)
+    parts_t, parts_x, commands, samples = [np.array([t])], [x[None, :]], [], [x.copy()]
+    for _ in range(steps):
+        cmd = controller.step(t, x, reference.sample(t))
+        pair = cmd.beats(robot)
+        traj = simulate_averaged(robot, [pair], x, scaling=scaling, t0=t, dt=dt)
+        parts_t.append(traj.t[1:])
+        parts_x.append(traj.x[1:])
+        commands.append(cmd)
+        x = traj.final
+        t += pair.period
+        samples.append(x.copy())
+    return Trajectory(np.concatenate(parts_t), np.concatenate(parts_x)), commands, np.array(samples)
