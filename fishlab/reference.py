@@ -248,6 +248,8 @@ def piecewise_reference(segments, psi0: float, start=(0.0, 0.0), duration: float
     Reference
     """
     rows = [tuple(seg) for seg in segments]
+    if not rows:
+        raise ValueError("piecewise_reference: segments must not be empty")
     if duration is None:
         if len(rows) < 2:
             raise ValueError("piecewise_reference: pass duration= for a single-segment reference")

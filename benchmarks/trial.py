@@ -1,0 +1,64 @@
+"""One closed-loop trial's wall time: a 240 s paper trial against the 2 s target (issue 5).
+
+    python benchmarks/trial.py [--repeat 3] [--controller backstepping pid]
+
+For each controller: one warm-up trial (numba caches, imports), then ``--repeat`` trials of the
+paper's 240 s reference on the fin-resolved plant (fast allocation for backstepping, camera
+model and observer in the loop). Prints the median wall time beside the target, and where it
+goes: the plant alone, the observer updates, and the controller steps (median step x steps).
+Timings on the shared 2-core machine are pessimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from fishlab.model import BeatPair, simulate_plant
+from fishlab.observer import CameraModel, PoseObserver
+from fishlab.params import RobotParams
+from fishlab.sim import run_trial
+
+TARGET_S = 2.0  # s per 240 s trial (issue 5)
+
+
+def _parts(trial) -> dict[str, float]:
+    robot = RobotParams.paper()
+    pair = BeatPair.still(robot)
+    start = time.perf_counter()
+    simulate_plant(robot, [pair] * int(trial.duration), trial.initial_state)
+    plant = time.perf_counter() - start
+    obs = PoseObserver()
+    poses = CameraModel.default().measure(trial.t, trial.state, np.random.default_rng(0))
+    start = time.perf_counter()
+    for t, pose in zip(trial.t, poses, strict=True):
+        obs.update(t, None if np.isnan(pose[0]) else pose)
+    observer = time.perf_counter() - start
+    return {"plant": plant, "observer": observer, "controller": float(np.sum(trial.solve_times))}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--controller", nargs="*", default=["backstepping", "pid"])
+    args = parser.parse_args()
+    print(f"{'controller':<14}{'trial (s)':>10}{'target (s)':>12}{'plant':>8}{'observer':>10}"
+          f"{'control':>9}{'step med (ms)':>15}")  # fmt: skip
+    for name in args.controller:
+        run_trial(name, duration=5.0)  # warm-up
+        walls, last = [], None
+        for k in range(args.repeat):
+            last = run_trial(name, seed=k)
+            walls.append(last.wall_time)
+        parts = _parts(last)
+        med = float(np.median(walls))
+        flag = "ok" if med <= TARGET_S else "SLOWER"
+        print(f"{name:<14}{med:>10.2f}{TARGET_S:>12.1f}{parts['plant']:>8.2f}{parts['observer']:>10.2f}"
+              f"{parts['controller']:>9.2f}{1e3 * np.median(last.solve_times):>15.2f}  {flag}")  # fmt: skip
+    print("parts are seconds per trial; 'control' is the sum of the controller's step times")
+
+
+if __name__ == "__main__":
+    main()
