@@ -15,9 +15,11 @@ from fishlab.control.pid import pid_errors
 from fishlab.control.pid_analysis import (
     closed_loop_averaged,
     closed_loop_poles,
+    heading_loop,
     linearize,
     pid_plants,
     pid_transfer_function,
+    stabilising_yaw_damping,
     swimming_point,
     ultimate_gain,
     ziegler_nichols,
@@ -339,3 +341,14 @@ def test_closed_loop_averaged_tracks_backward_straight_line():
     assert err[-20:].max() < 0.08
     assert err[-10:].mean() < err[20:30].mean()
     assert all(c.zeta == ROBOT.zeta_min for c in cmds[-20:])  # swims backward, tail first
+
+
+def test_stabilising_yaw_damping_is_the_boundary():
+    A, B = linearize(ROBOT, swimming_point(ROBOT, math.radians(20)))
+    g = PIDGains.paper()
+    d = stabilising_yaw_damping(A, B, g)
+    assert d > 0  # straight swimming: the paper's heading loop is unstable in the linear model
+    assert np.abs(closed_loop_poles(heading_loop(A, B, g, yaw_damping=1.01 * d))).max() < 1.0
+    assert np.abs(closed_loop_poles(heading_loop(A, B, g, yaw_damping=0.99 * d))).max() > 1.0
+    with pytest.raises(ValueError):
+        heading_loop(A, B, g, yaw_damping=-1.0)

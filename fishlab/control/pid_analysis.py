@@ -46,6 +46,8 @@ __all__ = [
     "closed_loop_poles",
     "ultimate_gain",
     "ziegler_nichols",
+    "heading_loop",
+    "stabilising_yaw_damping",
     "closed_loop_averaged",
 ]
 
@@ -220,9 +222,15 @@ def ultimate_gain(plant_d, k_min: float = 1e-6, k_max: float = 1e6, n: int = 120
     if not (isinstance(ts, int | float) and ts > 0):
         raise ValueError("ultimate_gain: plant_d must be a discrete-time system with dt > 0")
     P = control.tf(plant_d)
+    num, den = np.atleast_1d(P.num[0][0]).astype(float), np.atleast_1d(P.den[0][0]).astype(float)
+    size = max(len(num), len(den))
+    num, den = np.pad(num, (size - len(num), 0)), np.pad(den, (size - len(den), 0))
+
+    def poles(k):  # roots of den + k num, as closed_loop_poles(k * P) without building systems
+        return np.roots(np.trim_zeros(den + k * num, "f"))
 
     def radius(k):
-        return np.abs(closed_loop_poles(k * P)).max()
+        return np.abs(poles(k)).max()
 
     ks = np.logspace(math.log10(k_min), math.log10(k_max), n)
     stable = np.array([radius(k) < 1.0 for k in ks])
@@ -237,8 +245,8 @@ def ultimate_gain(plant_d, k_min: float = 1e-6, k_max: float = 1e6, n: int = 120
     while hi - lo > 1e-10 * hi:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
-    poles = closed_loop_poles(hi * P)
-    pole = complex(poles[np.argmax(np.abs(poles))])
+    roots = poles(hi)
+    pole = complex(roots[np.argmax(np.abs(roots))])
     angle = abs(np.angle(pole))
     period = 2.0 * math.pi * ts / angle if angle > 1e-9 else None
     return UltimateGain(k_low, float(hi), period, pole)
@@ -253,6 +261,48 @@ def ziegler_nichols(k_u: float, period_u: float) -> tuple[float, float, float]:
     if not (math.isfinite(k_u) and k_u > 0 and math.isfinite(period_u) and period_u > 0):
         raise ValueError(f"ziegler_nichols: need K_u > 0 and T_u > 0 s, got {k_u!r}, {period_u!r}")
     return 0.6 * k_u, 1.2 * k_u / period_u, 0.075 * k_u * period_u
+
+
+def heading_loop(A: np.ndarray, B: np.ndarray, gains, ts: float = 1.0, yaw_damping: float = 0.0):
+    """Discrete loop transfer function ``C_2(z) P_2(z)`` of the heading PID.
+
+    ``gains`` is a :class:`fishlab.control.PIDGains`; ``yaw_damping`` (1/s, >= 0) is added to
+    ``-d(omega_dot)/d(omega)``: the linearisation of ``c4 omega|omega|`` at a steady turn rate
+    ``omega*`` is ``2 c4 |omega*|``, and its describing function at a rate amplitude ``Omega`` is
+    ``8 c4 Omega / (3 pi)``. At straight swimming the exact linearisation has none.
+    """
+    import control
+
+    if not (math.isfinite(yaw_damping) and yaw_damping >= 0):
+        raise ValueError(f"yaw_damping = {yaw_damping!r} 1/s must be finite and >= 0")
+    A = np.array(A, dtype=float)
+    A[5, 5] -= yaw_damping
+    P2d = control.c2d(pid_plants(A, B)[1], ts, "zoh")
+    return pid_transfer_function(*gains.channel(2), ts) * P2d
+
+
+def stabilising_yaw_damping(
+    A: np.ndarray, B: np.ndarray, gains, ts: float = 1.0, d_max: float = 100.0
+) -> float:
+    """Smallest extra linear yaw damping (1/s) that makes the heading loop of ``gains`` stable.
+
+    Bisection (to 1e-6 relative) over ``[0, d_max]`` on the closed-loop spectral radius of
+    :func:`heading_loop`; 0 if it is stable without. Raises ``ValueError`` if ``d_max`` does not
+    stabilise it.
+    """
+
+    def stable(d):
+        return np.abs(closed_loop_poles(heading_loop(A, B, gains, ts, d))).max() < 1.0
+
+    if stable(0.0):
+        return 0.0
+    if not stable(d_max):
+        raise ValueError(f"heading loop not stable even with yaw damping {d_max} 1/s")
+    lo, hi = 0.0, d_max
+    while hi - lo > 1e-6 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if stable(mid) else (mid, hi)
+    return hi
 
 
 def closed_loop_averaged(
