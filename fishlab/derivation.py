@@ -42,6 +42,7 @@ __all__ = [
     "beat_angle",
     "stroke_kinematics",
     "truncate_trig",
+    "integrate_trig_polynomial",
     "cycle_average",
     "stroke_integrands",
     "total_derivative_check",
@@ -281,21 +282,47 @@ def _exact_phase_integral(integrand):
     return a_coef * sp.pi * sp.besselj(1, s.gA) / s.gA
 
 
+def integrate_trig_polynomial(expr):
+    """``int_0^pi expr dphi`` for a polynomial in ``cos(phi)``, ``sin(phi)`` (exact, fast).
+
+    Term by term: ``int_0^pi cos^a sin^b dphi`` is 0 for odd ``a`` and the Beta function
+    ``B((a+1)/2, (b+1)/2)`` for even ``a`` (checked against ``sympy.integrate`` in the tests).
+    """
+    phi = SYM.phi
+    c, s_ = sp.cos(phi), sp.sin(phi)
+    try:
+        poly = sp.Poly(sp.expand(expr), c, s_)
+    except sp.PolynomialError:
+        poly = None
+    if poly is None or any(g.has(phi) for g in poly.coeffs()):
+        raise ValueError(f"integrate_trig_polynomial: not a polynomial in cos(phi), sin(phi): {expr}")
+    total = 0
+    for (a, b), coef in poly.terms():
+        if a % 2 == 0:
+            total += (
+                coef
+                * sp.gamma(sp.Rational(a + 1, 2))
+                * sp.gamma(sp.Rational(b + 1, 2))
+                / sp.gamma(sp.Rational(a + b + 2, 2))
+            )
+    return sp.expand(total)
+
+
 def cycle_average(expr, truncate: bool = False):
     """Cycle average over one beat of eq. (9) of ``expr(g, gd, gdd, |gd|)``.
 
     ``truncate=True``: ``sin(g)``, ``cos(g)`` expanded to 3rd and 2nd order first (the paper's
-    truncation), the stroke integrals done by ``sympy.integrate``. ``truncate=False``: the
-    exact average for integrands ``gd|gd| * (sin g or cos g)`` (Bessel ``J_1`` form).
+    truncation), the stroke integrals done term by term (:func:`integrate_trig_polynomial`).
+    ``truncate=False``: the exact average for integrands ``gd|gd| * (sin g or cos g)`` (Bessel ``J_1`` form).
     """
     s = SYM
     total = 0
     for integrand in stroke_integrands(expr, truncate).values():
         if truncate:
-            total += sp.integrate(sp.expand(integrand), (s.phi, 0, sp.pi))
+            total += integrate_trig_polynomial(integrand)
         else:
             total += _exact_phase_integral(integrand)
-    return sp.factor(sp.simplify(total / s.Tp))
+    return sp.factor(sp.together(total / s.Tp))
 
 
 def total_derivative_check(component):
@@ -453,10 +480,8 @@ def span_moment_extra(side: str = "right"):
     s = SYM
     load = blade_element_load(side)
     extra = sp.simplify(load.tau_span - load.tau_pivot)
-    total = sum(
-        sp.integrate(sp.expand(e), (s.phi, 0, sp.pi)) for e in stroke_integrands(extra, False).values()
-    )
-    return extra, sp.factor(sp.simplify(total / s.Tp))
+    total = sum(integrate_trig_polynomial(e) for e in stroke_integrands(extra, False).values())
+    return extra, sp.factor(sp.together(total / s.Tp))
 
 
 # --- numerical evaluation --------------------------------------------------------------------
