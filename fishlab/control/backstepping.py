@@ -405,11 +405,19 @@ class Backstepping:
         ValueError
             On non-finite input, or when the result overflows (states beyond ~1e100).
         """
-        G1, G2, G3 = self.gamma(error, velocity, aux, reference)
-        Xe, Ye = float(error[0]), float(error[1])
-        v = np.array([G1 - Ye * G3, G2 + Xe * G3, G3])  # inverse of the matrix in (36)
+        error = _finite_vector(error, 3, "error")
+        args = (error, _finite_vector(velocity, 3, "velocity"), _finite_vector(aux, 6, "aux"))
+        reference = _finite_vector(reference, 6, "reference")
+        overflow = "nominal_inputs: overflow; the state is far outside any physical range"
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                G1, G2, G3 = self.gamma(*args, reference)
+                Xe, Ye = error[0], error[1]
+                v = np.array([G1 - Ye * G3, G2 + Xe * G3, G3])  # inverse of the matrix in (36)
+        except (OverflowError, ValueError):  # math.cos(inf) from an overflowing angle difference
+            raise ValueError(overflow) from None
         if not np.all(np.isfinite(v)):
-            raise ValueError("nominal_inputs: result overflowed; the state is far outside any physical range")
+            raise ValueError(overflow)
         return v
 
     # -- one control step --------------------------------------------------------------------

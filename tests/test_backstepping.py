@@ -1,0 +1,369 @@
+"""Backstepping outer loop (eq. 14-38): gains, derived Gamma, Lyapunov rate (35), aux system, step."""
+
+import importlib.util
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fishlab.control import Backstepping, BacksteppingGains
+from fishlab.control.backstepping import (
+    auxiliary_rhs,
+    box_saturation,
+    propagate_auxiliary,
+    simulate_closed_loop,
+    tracking_error,
+    twist_reference,
+    wrap_angle,
+)
+from fishlab.control.common import FinCommand
+from fishlab.model import body_terms
+from fishlab.params import ParameterError, data_path
+
+GAINS_TOML = data_path("backstepping.toml")
+PAPER = dict(
+    K_Xe=0.5, K_Ye=0.5, K_psie=0.6, K1=0.55, K2=0.58, K3=0.6,
+    zeta1=0.05, zeta2=0.05, zeta3=0.1, zeta4=0.2, zeta5=0.4, zeta6=0.4,
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def controller(robot):
+    return Backstepping(robot)
+
+
+def _random_point(rng, scale=1.0):
+    error = rng.normal(size=3) * scale * np.array([0.5, 0.5, 1.0])
+    error[2] = np.clip(error[2], -3.0, 3.0)
+    velocity = rng.normal(size=3) * np.array([0.05, 0.03, 0.3])
+    aux = rng.normal(size=6) * 0.2 * scale
+    reference = np.array(
+        [abs(rng.normal()) * 0.01, rng.normal() * 1e-3, rng.uniform(-math.pi, math.pi),
+         rng.normal() * 0.01, rng.normal() * 0.02, rng.normal() * 1e-3]
+    )  # fmt: skip
+    return error, velocity, aux, reference
+
+
+# --- gains ------------------------------------------------------------------------------------
+def test_paper_gains_and_conditions():
+    g = BacksteppingGains.paper()
+    assert g == BacksteppingGains(**PAPER)
+    assert g.satisfies_conditions()
+    conds = {c.name: c for c in g.gain_conditions()}
+    assert conds["K1 > 1/(4 K_Xe)"].bound == pytest.approx(0.5)
+    assert conds["K3 > 1/(4 K_psie)"].bound == pytest.approx(1 / 2.4)
+    assert conds["K2 > 1/(4 K_Ye)"].margin == pytest.approx(0.08)
+    weak = BacksteppingGains(**{**PAPER, "K1": 0.4})
+    assert not weak.satisfies_conditions()
+    assert [c.name for c in weak.gain_conditions() if not c.satisfied] == ["K1 > 1/(4 K_Xe)"]
+
+
+def test_gains_frozen_and_positive():
+    g = BacksteppingGains.paper()
+    with pytest.raises(AttributeError):
+        g.K1 = 1.0
+    with pytest.raises(ParameterError, match="zeta3"):
+        BacksteppingGains(**{**PAPER, "zeta3": 0.0})
+    with pytest.raises(ParameterError, match="K_Xe"):
+        BacksteppingGains(**{**PAPER, "K_Xe": float("nan")})
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "match"),
+    [
+        ("K1 = 0.55", "K1 = -0.55", r"\[outer\] K1.*> 0"),
+        ("zeta_4 = 0.2", "zeta_4 = 0", r"\[auxiliary\] zeta_4"),
+        ("K2 = 0.58", "", "missing key 'K2'"),
+        ("K3 = 0.6", "K3 = 0.6\nK4 = 1.0", "unknown key 'K4'"),
+        ("K_Ye = 0.5", 'K_Ye = "0.5"', "expected a number"),
+    ],
+)
+def test_bad_gain_file(tmp_path, old, new, match):
+    text = GAINS_TOML.read_text()
+    assert old in text
+    path = tmp_path / "gains.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(ParameterError, match=match) as info:
+        BacksteppingGains.from_toml(path)
+    assert str(path) in str(info.value)
+
+
+def test_from_toml_roundtrip():
+    assert BacksteppingGains.from_toml(GAINS_TOML) == BacksteppingGains.paper()
+
+
+# --- error model (14)-(15) ----------------------------------------------------------------
+def test_wrap_angle():
+    assert wrap_angle(-math.pi) == math.pi
+    assert wrap_angle(math.pi) == math.pi
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+    assert wrap_angle(-0.5) == -0.5
+    for a in np.linspace(-50, 50, 1001):
+        w = wrap_angle(float(a))
+        assert -math.pi < w <= math.pi
+        assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-12)
+    with pytest.raises(ValueError):
+        wrap_angle(float("inf"))
+
+
+def test_tracking_error_example(controller):
+    e = tracking_error([1.0, 0.0, math.pi / 2], 0.0, 0.0, 0.0)
+    np.testing.assert_allclose(e, [0.0, -1.0, math.pi / 2], atol=1e-15)
+    ref = twist_reference([(0.0, -0.005, 0.0)], psi0=math.pi)(0.0)
+    e = controller.error([0.1, 0.2, -math.pi + 0.1, 0, 0, 0], ref)
+    # heading difference -2 pi + 0.1 wraps to 0.1; body-frame position error rotated by psi
+    assert e[2] == pytest.approx(0.1)
+    assert math.hypot(e[0], e[1]) == pytest.approx(math.hypot(0.1, 0.2))
+
+
+# --- nominal inputs (36) with the derived Gamma ----------------------------------------------
+def test_nominal_inputs_match_sympy_derivation(controller, robot):
+    from fishlab.control.derivation import nominal_inputs_function
+
+    fun = nominal_inputs_function()
+    g = controller.gains
+    gains = (g.K_Xe, g.K_Ye, g.K_psie, g.K1, g.K2, g.K3, *g.zetas)
+    rng = np.random.default_rng(4)
+    for i in range(200):
+        point = _random_point(rng, scale=1.0 if i < 150 else 20.0)
+        f = [float(a) for a in body_terms(*point[1], robot)]
+        expected = fun(*point, f, gains)
+        got = controller.nominal_inputs(*point)
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-12)
+
+
+def _rates(controller, robot, error, velocity, aux, reference, u):
+    """Independent state rates: (18), (22), (23) and the reference derivatives."""
+    Xe, Ye, pe = error
+    vx, vy, wz = velocity
+    Vr, dVr, pbr, dpbr, wr, dwr = reference
+    v = controller.nominal_inputs(error, velocity, aux, reference)
+    f = np.array([float(a) for a in body_terms(vx, vy, wz, robot)])
+    de = [vx - Vr * math.cos(pe - pbr) + wz * Ye, vy + Vr * math.sin(pe - pbr) - wz * Xe, wz - wr]
+    z = controller.gains.zetas
+    l1, l2, l3, l4, l5, l6 = aux
+    du = np.asarray(u) - v
+    dl = [-z[0] * l1 + l2, -z[1] * l2 + du[0] + Ye * du[2], -z[2] * l3 + l4,
+          -z[3] * l4 + du[1] - Xe * du[2], -z[4] * l5 + l6, -z[5] * l6 + du[2]]  # fmt: skip
+    dref = [dVr, 0.0, dpbr, 0.0, dwr, 0.0]  # dV_r, dpsibar_r, domega_r held (2nd derivatives 0)
+    return np.array(de), f + np.asarray(u), np.array(dl), np.array(dref)
+
+
+@pytest.mark.parametrize("u_kind", ["u=v", "random u", "u=0"])
+def test_lyapunov_rate_equals_eq35(controller, robot, u_kind):
+    """dV2/dt along the closed loop, by central differences, equals (35) whatever u is."""
+    rng = np.random.default_rng({"u=v": 1, "random u": 2, "u=0": 3}[u_kind])
+    h = 1e-6
+    for _ in range(60):
+        point = _random_point(rng)
+        v = controller.nominal_inputs(*point)
+        noise = rng.normal(size=3) * np.array([0.05, 0.05, 2.0])
+        u = {"u=v": v, "random u": v + noise, "u=0": np.zeros(3)}[u_kind]
+        rates = _rates(controller, robot, *point, u)
+        plus = [p + h * r for p, r in zip(point, rates, strict=True)]
+        minus = [p - h * r for p, r in zip(point, rates, strict=True)]
+        fd = (controller.lyapunov(*plus) - controller.lyapunov(*minus)) / (2 * h)
+        target = controller.lyapunov_rate_target(*point)
+        assert fd == pytest.approx(target, rel=1e-6, abs=1e-8)
+
+
+def test_printed_gamma_does_not_give_eq35(controller, robot):
+    """Sanity check of the test above: dropping the erratum's terms breaks dV2/dt = (35)."""
+    rng = np.random.default_rng(9)
+    point = _random_point(rng)
+    Z = controller.modified_errors(*point)[1]
+    assert np.all(np.abs(Z[:2]) > 1e-3)
+    g = controller.gains
+    k = controller._terms(*point)
+    missing1 = -g.zeta1 * k["dl1"] - g.zeta2 * k["l2"] - g.K_Xe * (k["dXe"] - k["dl1"]) - g.K1 * k["Z1"]
+    v = controller.nominal_inputs(*point)
+    v_printed = v - np.array([missing1, 0.0, 0.0])
+    rates = _rates(controller, robot, *point, v_printed)
+    h = 1e-6
+    plus = [p + h * r for p, r in zip(point, rates, strict=True)]
+    minus = [p - h * r for p, r in zip(point, rates, strict=True)]
+    # with u = v_printed and the aux system fed by (u - v) = 0 when v is the printed one:
+    rates_printed = list(rates)
+    rates_printed[2] = _rates(controller, robot, *point, v)[2]  # aux forcing u - v = 0
+    plus = [p + h * r for p, r in zip(point, rates_printed, strict=True)]
+    minus = [p - h * r for p, r in zip(point, rates_printed, strict=True)]
+    fd = (controller.lyapunov(*plus) - controller.lyapunov(*minus)) / (2 * h)
+    target = controller.lyapunov_rate_target(*point)
+    assert fd - target == pytest.approx(-Z[0] * missing1, rel=1e-5)
+    assert abs(fd - target) > 1e-4
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=3),
+    st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3),
+    st.lists(st.floats(-1e6, 1e6), min_size=6, max_size=6),
+    st.lists(st.floats(-1e3, 1e3), min_size=6, max_size=6),
+)
+def test_no_nan_for_large_finite_states(controller, error, velocity, aux, reference):
+    error[2] = wrap_angle(error[2])
+    v = controller.nominal_inputs(error, velocity, aux, reference)
+    assert v.shape == (3,) and np.all(np.isfinite(v))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(finite, min_size=3, max_size=3),
+    st.lists(finite, min_size=3, max_size=3),
+    st.lists(finite, min_size=6, max_size=6),
+    st.lists(finite, min_size=6, max_size=6),
+)
+def test_any_finite_state_gives_finite_or_valueerror(controller, error, velocity, aux, reference):
+    try:
+        v = controller.nominal_inputs(error, velocity, aux, reference)
+    except ValueError:
+        return
+    assert np.all(np.isfinite(v))
+
+
+def test_bad_inputs_raise(controller):
+    point = _random_point(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="error"):
+        controller.nominal_inputs([0.0, float("nan"), 0.0], *point[1:])
+    with pytest.raises(ValueError, match="aux"):
+        controller.nominal_inputs(point[0], point[1], [0.0] * 5, point[3])
+    with pytest.raises(ValueError):
+        Backstepping(controller.robot, sample_time=0.0)
+
+
+# --- auxiliary system (23) --------------------------------------------------------------------
+def test_aux_exact_solution_matches_fine_rk4():
+    z = BacksteppingGains.paper().zetas  # zeta1 = zeta2 and zeta5 = zeta6: the repeated-root case
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        lam0, du = rng.normal(size=6), rng.normal(size=3)
+        Xe, Ye = rng.normal(size=2)
+        exact = propagate_auxiliary(lam0, du, Xe, Ye, z, 1.0)
+        n, lam = 2000, lam0.copy()
+        h = 1.0 / n
+        def f(x, du=du, Xe=Xe, Ye=Ye):
+            return auxiliary_rhs(x, du, Xe, Ye, z)
+
+        for _ in range(n):
+            k1 = f(lam)
+            k2 = f(lam + h / 2 * k1)
+            k3 = f(lam + h / 2 * k2)
+            k4 = f(lam + h * k3)
+            lam = lam + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        np.testing.assert_allclose(exact, lam, rtol=1e-11, atol=1e-12)
+    np.testing.assert_array_equal(propagate_auxiliary(np.ones(6), np.zeros(3), 0, 0, z, 0.0), np.ones(6))
+
+
+# --- step -------------------------------------------------------------------------------------
+class StubAllocator:
+    """Deterministic stand-in for the inner loop: clips v to a box; fixed fin parameters."""
+
+    def __init__(self, u_max):
+        self.clip = box_saturation(u_max)
+        self.calls = []
+
+    def __call__(self, v, robot, scaling=None, solver="fast"):
+        self.calls.append((np.array(v), scaling, solver))
+        u = self.clip(v)
+        return SimpleNamespace(gamma_AR=0.3, gamma_AL=0.2, zeta_f=2.0, cost=1.5, u=u, solve_time=1e-4)
+
+
+def test_step_with_stub_allocator(robot):
+    stub = StubAllocator([1e-3, 1e-3, 0.02])
+    ctrl = Backstepping(robot, scaling="S", solver="ga", sample_time=1.0, allocator=stub)
+    ref = twist_reference([(0.0, -0.005, 0.0), (30.0, -0.005, 0.01)], psi0=math.pi, start=(1.5, 0.6))
+    state = np.array([1.7, 0.5, 2.8, 0.0, 0.0, 0.0])
+    cmd = ctrl.step(0.0, state, ref(0.0))
+    assert isinstance(cmd, FinCommand)
+    assert (cmd.gamma_AR, cmd.gamma_AL, cmd.zeta) == (0.3, 0.2, 2.0)
+    assert cmd.solve_time == ctrl.solve_times[0] > 0
+    v_called, scaling, solver = stub.calls[0]
+    assert scaling == "S" and solver == "ga"
+    rec = ctrl.history[0]
+    err = ctrl.error(state, ref(0.0))
+    np.testing.assert_array_equal(rec.error, err)
+    ref_tuple = ref(0.0).controller_tuple()
+    np.testing.assert_allclose(rec.v, ctrl.nominal_inputs(err, state[3:], np.zeros(6), ref_tuple))
+    np.testing.assert_array_equal(rec.v, v_called)
+    assert np.any(rec.u != rec.v)  # the box is active
+    expected = propagate_auxiliary(np.zeros(6), rec.u - rec.v, err[0], err[1], ctrl.gains.zetas, 1.0)
+    np.testing.assert_allclose(ctrl.aux, expected)
+    np.testing.assert_array_equal(rec.aux_next, ctrl.aux)
+    assert rec.V2 == pytest.approx(ctrl.lyapunov(err, state[3:], np.zeros(6), ref(0.0).controller_tuple()))
+    # second step starts from the updated aux
+    ctrl.step(1.0, state, ref(1.0))
+    np.testing.assert_array_equal(ctrl.history[1].aux, expected)
+    arrays = ctrl.history_arrays()
+    assert arrays["v"].shape == (2, 3) and arrays["t"].tolist() == [0.0, 1.0]
+    ctrl.reset()
+    assert ctrl.history == [] and ctrl.solve_times == [] and np.all(ctrl.aux == 0)
+
+
+def test_step_rejects_bad_input(robot):
+    ctrl = Backstepping(robot, allocator=StubAllocator([1, 1, 1]))
+    ref = twist_reference([(0.0, 0.01, 0.0)], psi0=0.0)(0.0)
+    with pytest.raises(ValueError):
+        ctrl.step(0.0, [0.0] * 5, ref)
+    with pytest.raises(ValueError):
+        ctrl.step(0.0, [0.0, 0.0, float("nan"), 0, 0, 0], ref)
+    with pytest.raises(ValueError):
+        ctrl.step(0.0, [0.0] * 6, (0.0,) * 6)
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("fishlab.control.allocation") is None, reason="allocation.py not written yet"
+)
+def test_step_with_real_allocator(robot):
+    ctrl = Backstepping(robot)
+    ref = twist_reference([(0.0, 0.005, 0.0)], psi0=0.0)
+    cmd = ctrl.step(0.0, [0.1, 0.05, 0.2, 0.0, 0.0, 0.0], ref(0.0))
+    assert isinstance(cmd, FinCommand)
+    assert 0 <= cmd.gamma_AR <= robot.amplitude_max + 1e-12
+    assert 0 <= cmd.gamma_AL <= robot.amplitude_max + 1e-12
+    assert robot.zeta_min - 1e-12 <= cmd.zeta <= robot.zeta_max + 1e-12
+    rec = ctrl.history[0]
+    assert np.all(np.isfinite(rec.u)) and np.all(np.isfinite(ctrl.aux))
+
+
+# --- reference stand-in and closed loop --------------------------------------------------------
+def test_twist_reference_kinematics():
+    ref = twist_reference([(0.0, -0.005, 0.0), (30.0, -0.005, 0.02), (150.0, 0.007, 0.0)], psi0=math.pi)
+    for t in (10.0, 100.0, 160.0):
+        a, b = ref(t - 1e-4), ref(t + 1e-4)
+        dX, dY = (b.X_r - a.X_r) / 2e-4, (b.Y_r - a.Y_r) / 2e-4
+        r = ref(t)
+        assert dX == pytest.approx(r.u_r * math.cos(r.psi_r), abs=1e-9)
+        assert dY == pytest.approx(r.u_r * math.sin(r.psi_r), abs=1e-9)
+        assert r.V_r == abs(r.u_r)
+    assert ref(10.0).psibar_r == pytest.approx(math.pi)  # backward: four-quadrant angle
+    assert ref(160.0).psibar_r == 0.0
+    for t in (30.0, 150.0):  # continuous pose at the switches
+        a, b = ref(t - 1e-9), ref(t)
+        assert (a.X_r, a.Y_r, a.psi_r) == pytest.approx((b.X_r, b.Y_r, b.psi_r), abs=1e-9)
+
+
+def test_closed_loop_converges_and_v2_decreases(robot):
+    ctrl = Backstepping(robot)
+    ref = twist_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5))
+    res = simulate_closed_loop(ctrl, ref, [0.8, 0.2, 1.0, 0.0, 0.0, 0.0], duration=40.0, dt=0.02)
+    assert np.all(np.diff(res.V2) <= 1e-12)
+    assert np.max(np.abs(res.aux)) == 0.0  # u = v: the auxiliary system stays at rest
+    assert np.linalg.norm(res.error[-1]) < 0.02 * np.linalg.norm(res.error[0])
+
+
+def test_saturated_closed_loop_v2_still_decreases(robot):
+    ctrl = Backstepping(robot)
+    ref = twist_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5))
+    clip = box_saturation([5e-3, 5e-3, 0.05])
+    x0 = [0.8, 0.2, 1.0, 0.0, 0.0, 0.0]
+    res = simulate_closed_loop(ctrl, ref, x0, duration=30.0, dt=0.02, realise=clip)
+    assert np.max(np.abs(res.v - res.u)) > 1e-2  # saturation active
+    assert np.max(np.abs(res.aux)) > 1e-2
+    # dV2/dt = (35) <= 0 holds whatever u is (continuous time); RK4 error only
+    assert np.all(np.diff(res.V2) <= 1e-9 * res.V2[0])
