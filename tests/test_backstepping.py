@@ -16,12 +16,12 @@ from fishlab.control.backstepping import (
     propagate_auxiliary,
     simulate_closed_loop,
     tracking_error,
-    twist_reference,
     wrap_angle,
 )
 from fishlab.control.common import FinCommand
 from fishlab.model import body_terms
 from fishlab.params import ParameterError, data_path
+from fishlab.reference import piecewise_reference
 
 GAINS_TOML = data_path("backstepping.toml")
 PAPER = dict(
@@ -112,7 +112,7 @@ def test_wrap_angle():
 def test_tracking_error_example(controller):
     e = tracking_error([1.0, 0.0, math.pi / 2], 0.0, 0.0, 0.0)
     np.testing.assert_allclose(e, [0.0, -1.0, math.pi / 2], atol=1e-15)
-    ref = twist_reference([(0.0, -0.005, 0.0)], psi0=math.pi)(0.0)
+    ref = piecewise_reference([(0.0, -0.005, 0.0)], psi0=math.pi, duration=10.0).sample(0.0)
     e = controller.error([0.1, 0.2, -math.pi + 0.1, 0, 0, 0], ref)
     # heading difference -2 pi + 0.1 wraps to 0.1; body-frame position error rotated by psi
     assert e[2] == pytest.approx(0.1)
@@ -277,7 +277,8 @@ class StubAllocator:
 def test_step_with_stub_allocator(robot):
     stub = StubAllocator([1e-3, 1e-3, 0.02])
     ctrl = Backstepping(robot, scaling="S", solver="ga", sample_time=1.0, allocator=stub)
-    ref = twist_reference([(0.0, -0.005, 0.0), (30.0, -0.005, 0.01)], psi0=math.pi, start=(1.5, 0.6))
+    segments = [(0.0, -0.005, 0.0), (30.0, -0.005, 0.01)]
+    ref = piecewise_reference(segments, psi0=math.pi, start=(1.5, 0.6)).sample
     state = np.array([1.7, 0.5, 2.8, 0.0, 0.0, 0.0])
     cmd = ctrl.step(0.0, state, ref(0.0))
     assert isinstance(cmd, FinCommand)
@@ -307,7 +308,7 @@ def test_step_with_stub_allocator(robot):
 
 def test_step_rejects_bad_input(robot):
     ctrl = Backstepping(robot, allocator=StubAllocator([1, 1, 1]))
-    ref = twist_reference([(0.0, 0.01, 0.0)], psi0=0.0)(0.0)
+    ref = piecewise_reference([(0.0, 0.01, 0.0)], psi0=0.0, duration=10.0).sample(0.0)
     with pytest.raises(ValueError):
         ctrl.step(0.0, [0.0] * 5, ref)
     with pytest.raises(ValueError):
@@ -321,7 +322,7 @@ def test_step_rejects_bad_input(robot):
 )
 def test_step_with_real_allocator(robot):
     ctrl = Backstepping(robot)
-    ref = twist_reference([(0.0, 0.005, 0.0)], psi0=0.0)
+    ref = piecewise_reference([(0.0, 0.005, 0.0)], psi0=0.0, duration=10.0).sample
     cmd = ctrl.step(0.0, [0.1, 0.05, 0.2, 0.0, 0.0, 0.0], ref(0.0))
     assert isinstance(cmd, FinCommand)
     assert 0 <= cmd.gamma_AR <= robot.amplitude_max + 1e-12
@@ -332,25 +333,9 @@ def test_step_with_real_allocator(robot):
 
 
 # --- reference stand-in and closed loop --------------------------------------------------------
-def test_twist_reference_kinematics():
-    ref = twist_reference([(0.0, -0.005, 0.0), (30.0, -0.005, 0.02), (150.0, 0.007, 0.0)], psi0=math.pi)
-    for t in (10.0, 100.0, 160.0):
-        a, b = ref(t - 1e-4), ref(t + 1e-4)
-        dX, dY = (b.X_r - a.X_r) / 2e-4, (b.Y_r - a.Y_r) / 2e-4
-        r = ref(t)
-        assert dX == pytest.approx(r.u_r * math.cos(r.psi_r), abs=1e-9)
-        assert dY == pytest.approx(r.u_r * math.sin(r.psi_r), abs=1e-9)
-        assert r.V_r == abs(r.u_r)
-    assert ref(10.0).psibar_r == pytest.approx(math.pi)  # backward: four-quadrant angle
-    assert ref(160.0).psibar_r == 0.0
-    for t in (30.0, 150.0):  # continuous pose at the switches
-        a, b = ref(t - 1e-9), ref(t)
-        assert (a.X_r, a.Y_r, a.psi_r) == pytest.approx((b.X_r, b.Y_r, b.psi_r), abs=1e-9)
-
-
 def test_closed_loop_converges_and_v2_decreases(robot):
     ctrl = Backstepping(robot)
-    ref = twist_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5))
+    ref = piecewise_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5), duration=40.0).sample
     res = simulate_closed_loop(ctrl, ref, [0.8, 0.2, 1.0, 0.0, 0.0, 0.0], duration=40.0, dt=0.02)
     assert np.all(np.diff(res.V2) <= 1e-12)
     assert np.max(np.abs(res.aux)) == 0.0  # u = v: the auxiliary system stays at rest
@@ -359,7 +344,7 @@ def test_closed_loop_converges_and_v2_decreases(robot):
 
 def test_saturated_closed_loop_v2_still_decreases(robot):
     ctrl = Backstepping(robot)
-    ref = twist_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5))
+    ref = piecewise_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5), duration=40.0).sample
     clip = box_saturation([5e-3, 5e-3, 0.05])
     x0 = [0.8, 0.2, 1.0, 0.0, 0.0, 0.0]
     res = simulate_closed_loop(ctrl, ref, x0, duration=30.0, dt=0.02, realise=clip)

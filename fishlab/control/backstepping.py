@@ -24,10 +24,9 @@ Units: errors in m, m, rad; velocities in m/s, m/s, rad/s; inputs ``u, v`` are a
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -50,7 +49,6 @@ __all__ = [
     "propagate_auxiliary",
     "simulate_closed_loop",
     "tracking_error",
-    "twist_reference",
     "wrap_angle",
 ]
 
@@ -167,7 +165,7 @@ def _finite_vector(x, n: int, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float).reshape(-1)
     if a.shape != (n,):
         raise ValueError(f"{name} must have {n} entries, got shape {np.shape(x)}")
-    if not np.all(np.isfinite(a)):
+    if not all(map(math.isfinite, a.tolist())):
         raise ValueError(f"{name} must be finite, got {a}")
     return a
 
@@ -324,11 +322,20 @@ class Backstepping:
         return tracking_error(measured_state, r.X_r, r.Y_r, r.psi_r)
 
     # -- eq. (24)-(31) ---------------------------------------------------------------------
-    def _terms(self, error, velocity, aux, reference):
-        Xe, Ye, pe = _finite_vector(error, 3, "error")
-        vx, vy, wz = _finite_vector(velocity, 3, "velocity")
-        l1, l2, l3, l4, l5, l6 = _finite_vector(aux, 6, "aux")
-        Vr, dVr, pbr, dpbr, wr, dwr = _finite_vector(reference, 6, "reference")
+    @staticmethod
+    def _checked(error, velocity, aux, reference):
+        return (
+            _finite_vector(error, 3, "error"), _finite_vector(velocity, 3, "velocity"),
+            _finite_vector(aux, 6, "aux"), _finite_vector(reference, 6, "reference"),
+        )  # fmt: skip
+
+    def _terms(self, error, velocity, aux, reference, checked=False):
+        if not checked:
+            error, velocity, aux, reference = self._checked(error, velocity, aux, reference)
+        Xe, Ye, pe = error.tolist()
+        vx, vy, wz = velocity.tolist()
+        l1, l2, l3, l4, l5, l6 = aux.tolist()
+        Vr, dVr, pbr, dpbr, wr, dwr = reference.tolist()
         g = self.gains
         c, s = math.cos(pe - pbr), math.sin(pe - pbr)
         # error rates from (18); auxiliary rates (23) without the u - v forcing (it cancels)
@@ -363,14 +370,14 @@ class Backstepping:
         )  # fmt: skip
 
     # -- eq. (36)-(37), corrected ----------------------------------------------------------
-    def gamma(self, error, velocity, aux, reference) -> np.ndarray:
+    def gamma(self, error, velocity, aux, reference, *, checked: bool = False) -> np.ndarray:
         """``(Gamma_1, Gamma_2, Gamma_3)`` of eq. (36), derived so that ``dV2/dt`` equals (35).
 
         The printed (37a), (37b) plus the missing terms ``-zeta_1 dlambda_1 - zeta_2 lambda_2
         - K_Xe dXbar_e - K_1 Zbar_1`` (and the analogous ones); (37c) as printed.
         m/s^2, m/s^2, rad/s^2.
         """
-        k = self._terms(error, velocity, aux, reference)
+        k = self._terms(error, velocity, aux, reference, checked=checked)
         g = self.gains
         f1, f2, f3 = (float(a) for a in body_terms(k["vx"], k["vy"], k["wz"], self.robot))
         Xe, Ye, wz, Vr, c, s = k["Xe"], k["Ye"], k["wz"], k["Vr"], k["c"], k["s"]
@@ -405,14 +412,12 @@ class Backstepping:
         ValueError
             On non-finite input, or when the result overflows (states beyond ~1e100).
         """
-        error = _finite_vector(error, 3, "error")
-        args = (error, _finite_vector(velocity, 3, "velocity"), _finite_vector(aux, 6, "aux"))
-        reference = _finite_vector(reference, 6, "reference")
+        args = self._checked(error, velocity, aux, reference)
         overflow = "nominal_inputs: overflow; the state is far outside any physical range"
         try:
             with np.errstate(over="ignore", invalid="ignore"):
-                G1, G2, G3 = self.gamma(*args, reference)
-                Xe, Ye = error[0], error[1]
+                G1, G2, G3 = self.gamma(*args, checked=True)
+                Xe, Ye = args[0][0], args[0][1]
                 v = np.array([G1 - Ye * G3, G2 + Xe * G3, G3])  # inverse of the matrix in (36)
         except (OverflowError, ValueError):  # math.cos(inf) from an overflowing angle difference
             raise ValueError(overflow) from None
@@ -471,51 +476,6 @@ def box_saturation(u_max) -> Callable[[np.ndarray], np.ndarray]:
     if np.any(bound <= 0):
         raise ValueError("box_saturation: bounds must be > 0")
     return lambda v: np.clip(v, -bound, bound)
-
-
-def twist_reference(segments: Sequence[tuple[float, float, float]], psi0: float, start=(0.0, 0.0)):
-    """Reference robot driven by piecewise-constant body velocities (section IV-B form), exact.
-
-    ``segments = [(t_start, u_r, omega_r), ...]`` (s, m/s, rad/s; first ``t_start`` is 0, sorted);
-    ``v_r = 0``. Returns ``sample(t) -> ReferenceSample`` with ``V_r = |u_r|``, four-quadrant
-    ``psibar_r = atan2(0, u_r)`` (pi when backward, erratum) and zero ``dV_r, dpsibar_r,
-    domega_r`` (the steps in ``u_r, omega_r`` are not differentiated).
-
-    A local stand-in for :func:`fishlab.reference.piecewise_reference`, used by notebook 04 and
-    tests so they do not depend on that module.
-    """
-    seg = [tuple(float(a) for a in s) for s in segments]
-    if not seg or seg[0][0] != 0.0 or any(b[0] <= a[0] for a, b in itertools.pairwise(seg)):
-        raise ValueError("twist_reference: segments must start at t = 0 and be strictly increasing")
-    if not all(math.isfinite(a) for s in seg for a in s) or not math.isfinite(psi0):
-        raise ValueError("twist_reference: values must be finite")
-    poses = [(float(start[0]), float(start[1]), float(psi0))]
-    for (t0, u, w), (t1, _, _) in itertools.pairwise(seg):
-        poses.append(_advance(poses[-1], u, w, t1 - t0))
-
-    def sample(t: float) -> ReferenceSample:
-        if not (math.isfinite(t) and t >= 0):
-            raise ValueError(f"twist_reference: t must be >= 0 s, got {t!r}")
-        i = max(j for j, s in enumerate(seg) if s[0] <= t)
-        t0, u, w = seg[i]
-        X, Y, psi = _advance(poses[i], u, w, t - t0)
-        return ReferenceSample(
-            t=t, X_r=X, Y_r=Y, psi_r=psi, u_r=u, v_r=0.0, omega_r=w, V_r=abs(u), dV_r=0.0,
-            psibar_r=math.atan2(0.0, u), dpsibar_r=0.0, domega_r=0.0,
-        )  # fmt: skip
-
-    return sample
-
-
-def _advance(pose, u, w, tau):
-    X, Y, psi = pose
-    if abs(w * tau) < 1e-9:
-        return (X + u * tau * math.cos(psi), Y + u * tau * math.sin(psi), psi + w * tau)
-    return (
-        X + (u / w) * (math.sin(psi + w * tau) - math.sin(psi)),
-        Y - (u / w) * (math.cos(psi + w * tau) - math.cos(psi)),
-        psi + w * tau,
-    )
 
 
 @dataclass(frozen=True)
