@@ -338,6 +338,11 @@ class FrameDecoder:
                     st.false_starts += 1
                     i = j + 1
                     continue
+                k = _complete_frame_after(buf, j + 1, n)
+                if k >= 0:  # a whole valid frame follows: j was a false start
+                    st.false_starts += 1
+                    i = k
+                    continue
                 i = j
                 break
             length, version, mtype = buf[j + 1], buf[j + 2], buf[j + 3]
@@ -347,6 +352,13 @@ class FrameDecoder:
                 continue
             total = _HEADER + length + _CRC
             if n - j < total:
+                # Incomplete. Do not let a false start hold back a complete frame behind it
+                # (e.g. the final stop command): look for one in the bytes already here.
+                k = _complete_frame_after(buf, j + 1, n)
+                if k >= 0:
+                    st.false_starts += 1
+                    i = k
+                    continue
                 i = j
                 break
             end = j + total
@@ -383,6 +395,28 @@ class FrameDecoder:
 
 
 _LENGTHS = frozenset(PAYLOAD_LENGTH.values())
+
+
+def _complete_frame_after(buf: bytearray, start: int, n: int) -> int:
+    """Offset of the first complete, CRC-valid frame starting in ``buf[start:n]``, or -1."""
+    k = buf.find(START, start)
+    while 0 <= k <= n - STOP_FRAME_SIZE:
+        length = buf[k + 1]
+        if buf[k + 2] == VERSION and PAYLOAD_LENGTH.get(buf[k + 3]) == length:
+            end = k + _HEADER + length + _CRC
+            if end <= n:
+                crc = (buf[end - 2] << 8) | buf[end - 1]
+                if binascii.crc_hqx(buf[k + 1 : end - 2], 0xFFFF) == crc:
+                    return k
+        k = buf.find(START, k + 1)
+    return -1
+
+try:  # pyserial's flush() calls termios.tcdrain, which raises termios.error (not an OSError)
+    import termios
+
+    _OS_ERRORS: tuple = (OSError, termios.error)
+except ImportError:  # pragma: no cover - Windows
+    _OS_ERRORS = (OSError,)
 
 
 class LinkError(ConnectionError):
@@ -459,7 +493,7 @@ class RobotLink:
         try:
             written = self._port.write(frame)
             self._port.flush()
-        except (self._serial_exc, OSError) as exc:
+        except (self._serial_exc, *_OS_ERRORS) as exc:
             raise LinkError(f"robot link {self.url!r} is down: {exc}") from exc
         if written is not None and written != len(frame):
             raise LinkError(f"robot link {self.url!r}: wrote {written} of {len(frame)} bytes")
@@ -497,7 +531,7 @@ class RobotLink:
         try:
             waiting = self._port.in_waiting
             data = self._port.read(waiting) if waiting else b""
-        except (self._serial_exc, OSError) as exc:
+        except (self._serial_exc, *_OS_ERRORS) as exc:
             raise LinkError(f"robot link {self.url!r} is down: {exc}") from exc
         return self.decoder.feed(data)
 
@@ -514,7 +548,7 @@ class RobotLink:
             pass
         try:
             self._port.close()
-        except (self._serial_exc, OSError):
+        except (self._serial_exc, *_OS_ERRORS):
             pass
         _OPEN_LINKS.discard(self)
 
