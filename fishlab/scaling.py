@@ -73,6 +73,7 @@ __all__ = [
     "evaluate_fit",
     "averaged_equilibrium",
     "identify_scaling",
+    "point_values",
     "TrajectoryComparison",
     "compare_trajectories",
     "validation_pairs",
@@ -655,6 +656,35 @@ def identify_scaling(
     grid = default_grid(robot) if grid is None else grid
     runs = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in grid.pairs(robot)]
     return fit_scaling(runs, robot, floor_fraction), runs
+
+
+def point_values(runs: Sequence[ScalingRun], robot: RobotParams) -> dict[str, np.ndarray]:
+    """Point values of the scaling (:func:`point_factors`) of the single-fin and symmetric runs.
+
+    Returns
+    -------
+    dict of ndarray, one entry per run
+        ``gammaA`` (rad), ``zeta``, ``symmetric`` (bool), ``K`` (shape (n, 3), NaN where the run
+        does not excite the component; for plotting only), ``weak`` (shape (n, 3), True where the
+        run's ``|fbar|`` is below the fit's 10 % floor, i.e. near ``zeta = 1`` or small amplitude).
+    """
+    chosen = [r for r in runs if r.kind != "unequal"]
+    if not chosen:
+        raise ValueError("point_values: no single-fin or symmetric runs")
+    _, _, scale = _run_arrays(chosen, robot)
+    _, _, scale_all = _run_arrays(runs, robot)
+    K = np.full((len(chosen), 3), np.nan)
+    for i, run in enumerate(chosen):
+        for k, value in enumerate(point_factors(robot, run.pair, run.steady.velocity).as_tuple()):
+            if value is not None:
+                K[i, k] = value
+    return {
+        "gammaA": np.array([r.pair.right.gammaA for r in chosen]),
+        "zeta": np.array([r.pair.right.zeta for r in chosen]),
+        "symmetric": np.array([r.kind == "symmetric" for r in chosen]),
+        "K": K,
+        "weak": scale < 0.1 * scale_all.max(axis=0),
+    }
 
 
 # --- validation and sensitivity -------------------------------------------------------------------
