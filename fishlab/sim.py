@@ -50,7 +50,7 @@ from fishlab.metrics import (
     steady_state_mean,
     wrap_angle,
 )
-from fishlab.model import BeatPair, simulate_plant
+from fishlab.model import BeatPair, simulate_averaged, simulate_plant
 from fishlab.observer import CameraModel, PoseObserver
 from fishlab.params import FinBeat, RobotParams
 from fishlab.reference import Reference, paper_reference
@@ -59,6 +59,7 @@ __all__ = [
     "CONTROLLERS",
     "DEFAULT_SCALING",
     "MEASUREMENTS",
+    "PLANT_MODELS",
     "Trial",
     "Experiment",
     "run_trial",
@@ -72,6 +73,8 @@ __all__ = [
 
 #: Controller names :func:`run_trial` accepts (or pass a Controller instance).
 CONTROLLERS = ("backstepping", "pid")
+#: Plant models: the fin-resolved plant (truth) or, as a diagnostic, the averaged model (10).
+PLANT_MODELS = ("plant", "averaged")
 #: Measurement chains: camera model noise (default), exact poses, rendered frames + tracker.
 MEASUREMENTS = ("camera", "exact", "frames")
 #: The default ``scaling`` argument: the identified scaling functions
@@ -249,8 +252,10 @@ class Trial:
 class _Plant:
     """The plant advanced beat by beat on its own beat grid, with a queue of pending commands."""
 
-    def __init__(self, robot: RobotParams, x0, beat_phase: float):
+    def __init__(self, robot: RobotParams, x0, beat_phase: float, model: str = "plant", scaling=None):
         self.robot = robot
+        self.model = model
+        self.scaling = scaling
         self.x = np.asarray(x0, dtype=float).copy()
         self.t_sim = 0.0
         self.phase = beat_phase
@@ -285,7 +290,12 @@ class _Plant:
                 else:
                     pair = self.current.beats(r)
                     cmd = (self.current.gamma_AR, self.current.gamma_AL, self.current.zeta)
-            traj = simulate_plant(r, [pair], self.x, t0=self.t_sim)
+            if self.model == "plant":
+                traj = simulate_plant(r, [pair], self.x, t0=self.t_sim)
+            else:  # the controller's own averaged model (10), a diagnostic
+                moving = pair.right.gammaA > 0 or pair.left.gammaA > 0  # still fins: u = 0 for any K
+                traj = simulate_averaged(r, [pair], self.x, scaling=self.scaling if moving else None,
+                                         t0=self.t_sim)  # fmt: skip
             self.t_chunks.append(traj.t[1:])
             self.x_chunks.append(traj.x[1:])
             self.beats.append((self.t_sim, period, *cmd))
@@ -343,6 +353,7 @@ def run_trial(
     *,
     plant_robot: RobotParams | None = None,
     measurement: str = "camera",
+    plant_model: str = "plant",
     solver: str = "fast",
     gains=None,
     camera: CameraModel | None = None,
@@ -370,6 +381,10 @@ def run_trial(
         Default: :func:`initial_state_near` the reference start.
     plant_robot : RobotParams, optional
         The simulated robot (default ``robot``); differ for model-mismatch studies.
+    plant_model : {"plant", "averaged"}
+        ``"plant"``: the fin-resolved plant (the simulator's truth). ``"averaged"``: the averaged
+        model (10) with ``scaling`` instead, i.e. the controller's own design model, a
+        diagnostic that separates model mismatch from controller behaviour.
     measurement : {"camera", "exact", "frames"}
         ``"camera"``: :meth:`CameraModel.measure` (marker noise, dropouts); ``"exact"``: the true
         pose (the observer still estimates the velocities); ``"frames"``: every frame rendered
@@ -434,7 +449,10 @@ def run_trial(
     n_ctrl = math.ceil(duration / t_s - _EPS)
     control_t = np.arange(n_ctrl) * t_s
 
-    plant = _Plant(plant_robot, x0, cfg.beat_phase)
+    if plant_model not in PLANT_MODELS:
+        raise ValueError(f"plant_model must be one of {PLANT_MODELS}, got {plant_model!r}")
+    plant = _Plant(plant_robot, x0, cfg.beat_phase, plant_model,
+                   resolve_scaling(scaling)[0] if plant_model == "averaged" else None)  # fmt: skip
     measured = np.full((n_frames, 3), np.nan)
     estimate = np.full((n_frames, 6), np.nan)
     commands = np.zeros((n_ctrl, 3))
@@ -498,7 +516,8 @@ def run_trial(
         beat_start=beats[:, 0], beat_period=beats[:, 1], beat_commands=beats[:, 2:5],
         wall_time=time.perf_counter() - wall, steady_state_window=min(cfg.steady_state_window, duration),
         info={"beat_phase": cfg.beat_phase, "command_latency": cfg.command_latency, "control_period": t_s,
-              "frame_rate": camera.frame_rate, "plant_robot": plant_robot, "robot": robot},
+              "frame_rate": camera.frame_rate, "plant_robot": plant_robot, "robot": robot,
+              "plant_model": plant_model},
     )  # fmt: skip
 
 

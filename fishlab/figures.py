@@ -1,0 +1,186 @@
+"""Figures 4-8 of section IV-B from simulated trials (:mod:`fishlab.sim`), in the paper's layout.
+
+* Fig. 4: one trial per controller in the tank, reference and achieved paths, desired and actual
+  orientation arrows, start markers (:func:`fig4_trajectories`).
+* Fig. 5 / Fig. 6: position / angle error averaged across trials over time
+  (:func:`plot_mean_error`); backstepping solid blue with diamonds, PID dotted red.
+* Fig. 7: error scores (time averages) with their standard deviation over time
+  (:func:`fig7_scores`).
+* Fig. 8: control effort averaged over trials (:func:`fig8_effort`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from matplotlib.patches import Rectangle
+
+from fishlab.experiment import ExperimentConfig, experiment_config
+from fishlab.plotting import COLORS, new_figure, plot_reference, plot_trial
+from fishlab.sim import Experiment, Trial
+
+__all__ = [
+    "LABELS",
+    "draw_tank",
+    "plot_tank_trial",
+    "fig4_trajectories",
+    "plot_mean_error",
+    "fig5_position_error",
+    "fig6_angle_error",
+    "fig7_scores",
+    "fig8_effort",
+    "robustness_figure",
+]
+
+#: Display names of the controllers.
+LABELS = {"backstepping": "Backstepping", "pid": "PID"}
+_STYLE = {"backstepping": {"ls": "-", "marker": "D"}, "pid": {"ls": ":", "marker": None}}
+
+
+def _role(name: str) -> str:
+    return name if name in COLORS else "plant"
+
+
+def draw_tank(ax, config: ExperimentConfig | None = None) -> None:
+    """The 2.3 m x 1.2 m enclosed area (yellow lines in Fig. 3) and its margin (dotted)."""
+    cfg = experiment_config() if config is None else config
+    ax.add_patch(Rectangle((0, 0), cfg.tank_length, cfg.tank_width, fill=False, ec=COLORS["tank"], lw=2))
+    m = cfg.tank_margin
+    ax.add_patch(Rectangle((m, m), cfg.tank_length - 2 * m, cfg.tank_width - 2 * m, fill=False,
+                           ec=COLORS["tank"], lw=0.8, ls=":"))  # fmt: skip
+    ax.set_xlim(-0.05, cfg.tank_length + 0.05)
+    ax.set_ylim(-0.05, cfg.tank_width + 0.05)
+    ax.set_aspect("equal")
+
+
+def plot_tank_trial(ax, trial: Trial, arrow_every: float = 20.0, arrow_length: float = 0.08,
+                    config: ExperimentConfig | None = None) -> None:  # fmt: skip
+    """Fig. 4 panel: tank, reference (green, circle at its start), the trial's path (diamond at
+    its start), and every ``arrow_every`` s the desired heading at the reference point (black)
+    and the actual heading at the robot (the controller's colour)."""
+    draw_tank(ax, config)
+    ref = trial.reference_pose
+    role = _role(trial.controller)
+    plot_reference(ax, ref[:, 0], ref[:, 1])
+    plot_trial(ax, trial.state[:, 0], trial.state[:, 1], role=role, label=LABELS.get(trial.controller))
+    idx = np.searchsorted(trial.t, np.arange(0.0, trial.duration + 1e-9, arrow_every))
+    idx = idx[idx < len(trial.t)]
+    L = arrow_length
+    ax.quiver(ref[idx, 0], ref[idx, 1], L * np.cos(ref[idx, 2]), L * np.sin(ref[idx, 2]), angles="xy",
+              scale_units="xy", scale=1, color="black", width=0.004, label="desired heading")  # fmt: skip
+    psi = trial.state[idx, 2]
+    ax.quiver(trial.state[idx, 0], trial.state[idx, 1], L * np.cos(psi), L * np.sin(psi), angles="xy",
+              scale_units="xy", scale=1, color=COLORS[role], width=0.004, alpha=0.8,
+              label="actual heading")  # fmt: skip
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+
+
+def fig4_trajectories(trials: dict[str, Trial], **kwargs):
+    """Fig. 4: one panel per controller, ``{name: Trial}``, (a), (b), ... Returns ``(fig, axes)``."""
+    if not trials:
+        raise ValueError("fig4_trajectories: no trial given")
+    fig, axes = new_figure("double", 1, len(trials))
+    axes = np.atleast_1d(axes)
+    for k, (ax, (name, trial)) in enumerate(zip(axes, trials.items(), strict=True)):
+        plot_tank_trial(ax, trial, **kwargs)
+        ax.set_title(f"({chr(97 + k)}) {LABELS.get(name, name)}, trial seed {trial.seed}")
+    axes[0].legend(loc="upper left", fontsize=7)
+    return fig, axes
+
+
+def plot_mean_error(ax, experiment: Experiment, kind: str = "position") -> None:
+    """Figs. 5 / 6: each controller's error averaged across its trials over time (m or deg)."""
+    for name in experiment.controllers:
+        t, e = experiment.mean_curve(name, kind)
+        y = e if kind == "position" else np.degrees(e)
+        style = _STYLE.get(name, {"ls": "--", "marker": None})
+        ax.plot(t, y, color=COLORS[_role(name)], ls=style["ls"], marker=style["marker"], ms=4,
+                markevery=max(1, len(t) // 16), label=LABELS.get(name, name))  # fmt: skip
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (m)" if kind == "position" else "angle error (deg)")
+    ax.set_xlim(0, experiment.trials[experiment.controllers[0]][0].duration)
+    ax.set_ylim(bottom=0)
+    ax.legend()
+
+
+def fig5_position_error(experiment: Experiment):
+    """Fig. 5: averaged position error. Returns ``(fig, ax)``."""
+    fig, ax = new_figure("single")
+    plot_mean_error(ax, experiment, "position")
+    ax.set_title(f"averaged position error ({_n_trials(experiment)} trials)")
+    return fig, ax
+
+
+def fig6_angle_error(experiment: Experiment):
+    """Fig. 6: averaged angle error. Returns ``(fig, ax)``."""
+    fig, ax = new_figure("single")
+    plot_mean_error(ax, experiment, "orientation")
+    ax.set_title(f"averaged angle error ({_n_trials(experiment)} trials)")
+    return fig, ax
+
+
+def _n_trials(experiment: Experiment) -> int:
+    return min(len(v) for v in experiment.trials.values())
+
+
+def _bars(ax, names, values, errors, ylabel):
+    x = np.arange(len(names))
+    colors = [COLORS[_role(n)] for n in names]
+    ax.bar(x, values, yerr=errors, color=colors, capsize=6, alpha=0.85)
+    ax.set_xticks(x, [LABELS.get(n, n) for n in names])
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="x", visible=False)
+
+
+def fig7_scores(experiment: Experiment):
+    """Fig. 7: (a) position and (b) angle error scores (time averages, mean over trials) with the
+    standard deviation over time as error bars. Returns ``(fig, axes)``."""
+    s = experiment.summary()
+    names = experiment.controllers
+    fig, axes = new_figure("double", 1, 2)
+    _bars(axes[0], names, [s[n]["position_error_m"] for n in names],
+          [s[n]["position_error_std_m"] for n in names], "position error score (m)")  # fmt: skip
+    _bars(axes[1], names, [s[n]["orientation_error_deg"] for n in names],
+          [s[n]["orientation_error_std_deg"] for n in names], "angle error score (deg)")  # fmt: skip
+    axes[0].set_title("(a) position error score")
+    axes[1].set_title("(b) angle error score")
+    return fig, axes
+
+
+def fig8_effort(experiment: Experiment):
+    """Fig. 8: control effort ``int (gamma_AR + gamma_AL) dt`` averaged over trials, in deg s
+    (rad s on the right axis). Returns ``(fig, ax)``."""
+    s = experiment.summary()
+    names = experiment.controllers
+    per_trial = {n: [tr.effort() for tr in experiment.trials[n]] for n in names}
+    fig, ax = new_figure("single")
+    _bars(ax, names, [math.degrees(s[n]["effort"]) for n in names],
+          [math.degrees(float(np.std(per_trial[n]))) for n in names], "control effort (deg s)")  # fmt: skip
+    ax.set_title("averaged control effort (error bars: std over trials)")
+    return fig, ax
+
+
+def robustness_figure(rows: list[dict], metric: str = "orientation_error_deg", ylabel: str | None = None):
+    """Grouped bars of one metric per study case (rows from :func:`fishlab.results.robustness_rows`).
+
+    Returns ``(fig, ax)``.
+    """
+    if not rows:
+        raise ValueError("robustness_figure: no rows")
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    names = list(dict.fromkeys(r["controller"] for r in rows))
+    fig, ax = new_figure("double")
+    width = 0.8 / len(names)
+    x = np.arange(len(cases))
+    for j, name in enumerate(names):
+        vals = [next((r[metric] for r in rows if r["case"] == c and r["controller"] == name), np.nan)
+                for c in cases]  # fmt: skip
+        ax.bar(x + (j - (len(names) - 1) / 2) * width, vals, width, color=COLORS[_role(name)],
+               label=LABELS.get(name, name), alpha=0.85)  # fmt: skip
+    ax.set_xticks(x, cases, rotation=30, ha="right")
+    ax.set_ylabel(ylabel or metric)
+    ax.legend()
+    ax.grid(axis="x", visible=False)
+    return fig, ax

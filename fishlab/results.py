@@ -1,0 +1,259 @@
+"""The paper's claims of section IV-B checked against simulated experiments, and result tables.
+
+:func:`paper_claims` evaluates each claim (position and orientation scores, steady-state
+orientation error, effort, solve time, response to the heading steps at t >= 150 s) on an
+:class:`fishlab.sim.Experiment`, with an explicit criterion and, when a claim does not hold,
+diagnostics of why (saturated commands, distance from the reference, time outside the tank, and
+whether the claim holds when the plant is replaced by the controller's own averaged model).
+:func:`claims_markdown` and :func:`robustness_markdown` write the tables notebook 06 saves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishlab.experiment import ExperimentConfig, experiment_config
+from fishlab.metrics import METRIC_KEYS
+from fishlab.sim import Experiment, Trial, compare
+
+__all__ = [
+    "Claim",
+    "PAPER_STEADY_STATE_DEG",
+    "PAPER_SOLVE_TIME_S",
+    "SIGNIFICANT_RATIO",
+    "paper_claims",
+    "trial_diagnostics",
+    "claims_markdown",
+    "summary_markdown",
+    "run_cases",
+    "robustness_markdown",
+]
+
+#: "a smaller steady-state error (about 4.5 deg on average)" (section IV-B).
+PAPER_STEADY_STATE_DEG = 4.5
+#: "The optimization problem (39) takes on average 0.35 s to solve" (MATLAB GA).
+PAPER_SOLVE_TIME_S = 0.35
+#: Our criterion for "significantly outperforms": backstepping's score at most this times PID's.
+SIGNIFICANT_RATIO = 0.5
+#: Our criterion for "about 4.5 deg": within this fraction of it.
+ABOUT_TOLERANCE = 0.5
+#: The heading steps of the paper's reference after which the response is compared (s).
+HEADING_STEP_TIME = 150.0
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper and what the simulation says.
+
+    Attributes
+    ----------
+    key : str
+    statement : str         the paper's claim
+    criterion : str         how we test it
+    paper : str             the paper's number or finding
+    backstepping, pid : float   simulated values (unit in ``unit``)
+    unit : str
+    holds : bool
+    reason : str            why it does not hold (empty when it holds)
+    """
+
+    key: str
+    statement: str
+    criterion: str
+    paper: str
+    backstepping: float
+    pid: float
+    unit: str
+    holds: bool
+    reason: str = ""
+
+    @property
+    def status(self) -> str:
+        """``"reproduced"`` or ``"NOT reproduced"``."""
+        return "reproduced" if self.holds else "NOT reproduced"
+
+
+def trial_diagnostics(trial: Trial, config: ExperimentConfig | None = None) -> dict[str, float]:
+    """Facts about one trial used to explain a failed claim.
+
+    Returns ``saturated`` (fraction of control steps with a fin at the amplitude bound),
+    ``max_position_error_m``, ``outside_tank`` (fraction of time the centre is outside the
+    2.3 m x 1.2 m area; the simulation has no walls), ``final_position_error_m``.
+    """
+    cfg = experiment_config() if config is None else config
+    a_max = trial.info["robot"].amplitude_max
+    sat = np.mean(np.any(trial.commands[:, :2] >= a_max - 1e-6, axis=1)) if trial.commands.size else 0.0
+    X, Y = trial.state[:, 0], trial.state[:, 1]
+    outside = (X < 0) | (X > cfg.tank_length) | (Y < 0) | (Y > cfg.tank_width)
+    e = trial.position_error()
+    return {
+        "saturated": float(sat),
+        "max_position_error_m": float(e.max()),
+        "outside_tank": float(outside.mean()),
+        "final_position_error_m": float(e[-1]),
+    }
+
+
+def _mean_diag(exp: Experiment, name: str) -> dict[str, float]:
+    rows = [trial_diagnostics(tr) for tr in exp.trials[name]]
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
+def _late_orientation_deg(exp: Experiment, name: str, t_from: float) -> float:
+    t, e = exp.mean_curve(name, "orientation")
+    mask = t >= t_from
+    return math.degrees(float(e[mask].mean())) if mask.any() else float("nan")
+
+
+def _values(exp: Experiment) -> dict[str, tuple[float, float]]:
+    s = exp.summary()
+    bs, pid = s["backstepping"], s["pid"]
+    duration = exp.trials["backstepping"][0].duration
+    return {
+        "position_score": (bs["position_error_m"], pid["position_error_m"]),
+        "orientation_score": (bs["orientation_error_deg"], pid["orientation_error_deg"]),
+        "steady_state": (exp.steady_state_orientation_error_deg("backstepping"),
+                         exp.steady_state_orientation_error_deg("pid")),
+        "effort": (bs["effort"], pid["effort"]),
+        "solve_time": (bs["solve_time_s"], pid["solve_time_s"]),
+        "heading_steps": (
+            (_late_orientation_deg(exp, "backstepping", HEADING_STEP_TIME),
+             _late_orientation_deg(exp, "pid", HEADING_STEP_TIME))
+            if duration > HEADING_STEP_TIME else (float("nan"), float("nan"))
+        ),
+    }
+
+
+def _holds(key: str, bs: float, pid: float, t_s: float) -> bool:
+    if not (math.isfinite(bs) and math.isfinite(pid)):
+        return False
+    if key == "orientation_score":
+        return bs <= SIGNIFICANT_RATIO * pid
+    if key == "steady_state":
+        return bs < pid and abs(bs - PAPER_STEADY_STATE_DEG) <= ABOUT_TOLERANCE * PAPER_STEADY_STATE_DEG
+    if key == "solve_time":
+        return bs < t_s
+    return bs < pid
+
+
+_TEXT = {
+    "position_score": ("backstepping tracks the position better than PID (Figs. 5, 7a)",
+                       "time-averaged position error, backstepping < PID", "backstepping < PID", "m"),
+    "orientation_score": ("backstepping significantly outperforms PID in orientation (Figs. 6, 7b)",
+                          f"time-averaged angle error, backstepping <= {SIGNIFICANT_RATIO:g} x PID",
+                          "backstepping << PID", "deg"),
+    "steady_state": ("backstepping has the smaller steady-state orientation error, about 4.5 deg",
+                     f"mean angle error over the last window, backstepping < PID and within "
+                     f"+-{100 * ABOUT_TOLERANCE:g} % of 4.5 deg", "about 4.5 deg", "deg"),
+    "effort": ("backstepping spends less control effort than PID (Fig. 8)",
+               "sum of both fins' amplitude integrals, backstepping < PID", "backstepping < PID", "rad s"),
+    "solve_time": ("the allocation (39) is solved well within t_s = 1 s",
+                   "median wall time of a control step < t_s (fast allocation, Python)",
+                   f"{PAPER_SOLVE_TIME_S} s (MATLAB GA)", "s"),
+    "heading_steps": ("backstepping responds to the sudden heading changes at t >= 150 s",
+                      "angle error averaged over t >= 150 s, backstepping < PID",
+                      "backstepping recovers quickly", "deg"),
+}  # fmt: skip
+
+
+def paper_claims(experiment: Experiment, design: Experiment | None = None) -> dict[str, Claim]:
+    """Each claim of section IV-B on ``experiment`` (the fin-resolved plant).
+
+    ``design``: the same comparison with the controllers' own averaged model as the plant
+    (``run_trial(plant_model="averaged")``); when given, a failed claim's reason says whether it
+    holds there (i.e. whether plant-model mismatch explains the failure).
+    """
+    for name in ("backstepping", "pid"):
+        if name not in experiment.trials:
+            raise ValueError(f"paper_claims: the experiment has no {name!r} trials")
+    t_s = experiment.trials["backstepping"][0].info["control_period"]
+    values = _values(experiment)
+    design_values = _values(design) if design is not None else None
+    diag = {name: _mean_diag(experiment, name) for name in ("backstepping", "pid")}
+    claims = {}
+    for key, (bs, pid) in values.items():
+        statement, criterion, paper, unit = _TEXT[key]
+        holds = _holds(key, bs, pid, t_s)
+        reason = ""
+        if not holds:
+            d = diag["backstepping"]
+            parts = [
+                f"backstepping has a fin at the 40 deg bound in {100 * d['saturated']:.0f} % of steps",
+                f"its position error reaches {d['max_position_error_m']:.2f} m",
+            ]
+            if d["outside_tank"] > 0:
+                parts.append(f"it is outside the tank {100 * d['outside_tank']:.0f} % of the time (no walls)")
+            if key == "heading_steps" and not math.isfinite(bs):
+                parts = ["the trials are shorter than 150 s"]
+            if design_values is not None:
+                dbs, dpid = design_values[key]
+                there = _holds(key, dbs, dpid, t_s)
+                parts.append(
+                    f"on the averaged design model the claim {'holds' if there else 'does not hold either'} "
+                    f"({dbs:.3g} vs {dpid:.3g} {unit})"
+                    + ("; the gap is the averaged model (10) vs plant mismatch" if there else "")
+                )
+            reason = "; ".join(parts)
+        claims[key] = Claim(key, statement, criterion, paper, float(bs), float(pid), unit, holds, reason)
+    return claims
+
+
+def summary_markdown(experiments: dict[str, Experiment]) -> str:
+    """Markdown table of :meth:`Experiment.summary` for several labelled experiments."""
+    lines = ["| experiment | controller | trials | " + " | ".join(METRIC_KEYS) + " | scaling |",
+             "|---|---|---|" + "---|" * len(METRIC_KEYS) + "---|"]  # fmt: skip
+    for label, exp in experiments.items():
+        for name, row in exp.summary().items():
+            vals = " | ".join(f"{row[k]:.4g}" for k in METRIC_KEYS)
+            lines.append(f"| {label} | {name} | {len(exp.trials[name])} | {vals} | "
+                         f"{exp.trials[name][0].scaling} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def claims_markdown(claims: dict[str, Claim], experiments: dict[str, Experiment], notes: str = "") -> str:
+    """The results table of notebook 06: every claim beside the simulated values, then the
+    summaries (``{label: Experiment}``)."""
+    lines = ["## Section IV-B: the paper's claims in simulation (notebook 06)", ""]
+    if notes:
+        lines += [notes, ""]
+    lines += ["| claim (paper) | paper | criterion | backstepping | PID | status | reason |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for c in claims.values():
+        lines.append(f"| {c.statement} | {c.paper} | {c.criterion} | {c.backstepping:.4g} {c.unit} | "
+                     f"{c.pid:.4g} {c.unit} | {c.status} | {c.reason} |")  # fmt: skip
+    lines += ["", "### Summary (means over trials; errors on the true trajectory)", ""]
+    lines.append(summary_markdown(experiments))
+    return "\n".join(lines)
+
+
+def run_cases(cases: dict[str, dict], trials: int, seed: int = 0, progress: bool = True,
+              **common) -> list[dict]:  # fmt: skip
+    """Run :func:`fishlab.sim.compare` (both controllers) for each case ``{label: run_trial
+    kwargs}``; returns rows ``{"case", "controller", metrics..., "steady_state_deg",
+    "saturated"}``."""
+    rows = []
+    for label, kwargs in cases.items():
+        exp = compare(trials=trials, seed=seed, progress=progress, label=label, **(common | kwargs))
+        for name, summary in exp.summary().items():
+            diag = _mean_diag(exp, name)
+            rows.append({"case": label, "controller": name, **summary,
+                         "steady_state_deg": exp.steady_state_orientation_error_deg(name),
+                         "saturated": diag["saturated"], "trials": len(exp.trials[name]),
+                         "duration": exp.trials[name][0].duration})  # fmt: skip
+    return rows
+
+
+def robustness_markdown(rows: list[dict], title: str) -> str:
+    """Markdown table of :func:`run_cases` rows."""
+    lines = [f"### {title}", "",
+             "| case | controller | trials x s | position (m) | angle (deg) | steady angle (deg) | "
+             "effort (rad s) | saturated steps |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        lines.append(f"| {r['case']} | {r['controller']} | {r['trials']} x {r['duration']:.0f} | "
+                     f"{r['position_error_m']:.3f} | {r['orientation_error_deg']:.1f} | "
+                     f"{r['steady_state_deg']:.1f} | {r['effort']:.1f} | "
+                     f"{100 * r['saturated']:.0f} % |")  # fmt: skip
+    return "\n".join(lines) + "\n"
