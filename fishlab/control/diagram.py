@@ -1,0 +1,99 @@
+"""Fig. 2 of the paper: the dual-loop control scheme, drawn with matplotlib.
+
+Outer loop (green dashed): tracking error (14), backstepping nominal inputs (36) and the auxiliary
+system (23) fed by the input mismatch ``u - v``. Inner loop (red dash-dotted): the fin-parameter
+optimisation (39) and the scaled averaged fin forces (11)-(13), (19)-(21) giving the realised
+inputs ``u``. The robot's pose is measured by the camera and its velocities estimated by the
+observer; both feed the outer loop.
+"""
+
+from __future__ import annotations
+
+from matplotlib.patches import FancyBboxPatch, Rectangle
+
+from fishlab.plotting import COLORS, new_figure
+
+__all__ = ["BLOCKS", "draw_dual_loop"]
+
+#: Block name -> (centre x, centre y, width, height, label), in the diagram's data units.
+BLOCKS: dict[str, tuple[float, float, float, float, str]] = {
+    "reference": (0.9, 4.6, 1.4, 0.9, "Reference\n$(X_r, Y_r, \\psi_r)$\n$V_r, \\bar\\psi_r, \\omega_r$"),
+    "error": (3.0, 4.6, 1.5, 0.9, "Tracking error\n(14)-(15)\n$(X_e, Y_e, \\psi_e)$"),
+    "backstepping": (5.4, 4.6, 1.9, 0.9, "Backstepping\nnominal inputs (36)\n$v = M^{-1}\\Gamma$"),
+    "auxiliary": (5.4, 2.9, 1.9, 0.9, "Auxiliary system (23)\n$\\lambda_1, \\ldots, \\lambda_6$"),
+    "optimiser": (8.3, 4.6, 1.9, 0.9, "Fin-parameter\noptimisation (39)\n"
+                  "$\\min\\, J(\\gamma_{AR},\\gamma_{AL},\\zeta_f)$"),
+    "forces": (8.3, 2.9, 1.9, 0.9, "Averaged fin forces\n(11)-(13), (19)-(21)\n$u = (u_1, u_2, u_3)$"),
+    "fish": (11.3, 4.6, 1.6, 0.9, "Robotic fish\n(7) / plant"),
+    "sensing": (11.3, 1.2, 1.6, 0.9, "Camera +\nhigh-gain observer"),
+}
+
+
+def _edge(name: str, side: str, offset: float = 0.0) -> tuple[float, float]:
+    x, y, w, h, _ = BLOCKS[name]
+    return {
+        "left": (x - w / 2, y + offset), "right": (x + w / 2, y + offset),
+        "top": (x + offset, y + h / 2), "bottom": (x + offset, y - h / 2),
+    }[side]  # fmt: skip
+
+
+def _arrow(ax, start, end, label=None, label_at=None, **kwargs):
+    ax.annotate(
+        "", xy=end, xytext=start,
+        arrowprops=dict(arrowstyle="-|>", lw=1.1, color="0.15", shrinkA=0, shrinkB=0, **kwargs),
+    )  # fmt: skip
+    if label:
+        lx, ly = label_at if label_at else ((start[0] + end[0]) / 2, (start[1] + end[1]) / 2 + 0.17)
+        ax.text(lx, ly, label, ha="center", va="bottom", fontsize=8)
+
+
+def _path(ax, points, label=None, label_at=None):
+    """A polyline with an arrowhead on its last segment."""
+    xs, ys = zip(*points, strict=True)
+    ax.plot(xs[:-1], ys[:-1], color="0.15", lw=1.1)
+    _arrow(ax, points[-2], points[-1])
+    if label:
+        ax.text(*label_at, label, ha="center", va="bottom", fontsize=8)
+
+
+def draw_dual_loop(ax=None):
+    """Draw Fig. 2 (dual-loop control scheme). Returns ``(fig, ax)``.
+
+    ``ax``: an existing axes to draw in, else a new double-column figure.
+    """
+    if ax is None:
+        fig, ax = new_figure("double")
+    else:
+        fig = ax.figure
+    for x, y, w, h, label in BLOCKS.values():
+        box = FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04", fc="white", ec="0.2")
+        ax.add_patch(box)
+        ax.text(x, y, label, ha="center", va="center", fontsize=7.5)
+    # loop enclosures (as in the paper: green dashed outer, red dash-dotted inner)
+    ax.add_patch(Rectangle((2.05, 2.2), 4.6, 3.2, fill=False, ls="--", lw=1.4, ec=COLORS["reference"]))
+    ax.text(2.15, 5.45, "outer loop: backstepping trajectory tracking", color=COLORS["reference"],
+            fontsize=8, va="bottom")  # fmt: skip
+    ax.add_patch(Rectangle((7.1, 2.2), 2.4, 3.2, fill=False, ls="-.", lw=1.4, ec=COLORS["pid"]))
+    ax.text(7.15, 5.45, "inner loop: fin parameters", color=COLORS["pid"], fontsize=8, va="bottom")
+    # signal flow
+    _arrow(ax, _edge("reference", "right"), _edge("error", "left"))
+    _arrow(ax, _edge("error", "right"), _edge("backstepping", "left"), "$e_\\chi$")
+    _arrow(ax, _edge("backstepping", "right"), _edge("optimiser", "left"), "$v$")
+    _arrow(ax, _edge("optimiser", "right"), _edge("fish", "left"), "$\\gamma_{AR}, \\gamma_{AL}, \\zeta_f$",
+           label_at=(10.0, 4.7))  # fmt: skip
+    _arrow(ax, _edge("optimiser", "bottom"), _edge("forces", "top"))
+    _arrow(ax, _edge("auxiliary", "top"), _edge("backstepping", "bottom"), "$\\lambda$", label_at=(5.6, 3.55))
+    # u - v into the auxiliary system: u from the forces block, v tapped from the v arrow
+    _path(ax, [_edge("forces", "left", 0.15), _edge("auxiliary", "right", 0.15)], "$u$", (6.6, 3.08))
+    _path(ax, [(6.85, 4.6), (6.85, 2.6), _edge("auxiliary", "right", -0.3)], "$v$", (7.0, 3.6))
+    # feedback: pose and velocities from the sensing block to the error and the backstepping law
+    _arrow(ax, _edge("fish", "bottom"), _edge("sensing", "top"), "$X, Y, \\psi$", label_at=(11.85, 2.7))
+    _path(ax, [_edge("sensing", "left"), (3.0, 1.2), _edge("error", "bottom")],
+          "$(X, Y, \\psi)$, $(v_{cx}, v_{cy}, \\omega_z)$", (6.5, 1.25))  # fmt: skip
+    _path(ax, [(4.0, 1.2), (4.0, 4.35), _edge("backstepping", "left", -0.25)])
+    ax.plot([4.0], [1.2], "o", ms=3, color="0.15")
+    ax.set_xlim(0.0, 12.3)
+    ax.set_ylim(0.5, 5.8)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    return fig, ax
