@@ -219,3 +219,18 @@ def test_robot_at_bias_limits_amplitude(robot):
     assert r30.amplitude_max == pytest.approx(math.radians(30))
     assert sc.robot_at_bias(robot, math.radians(60)).amplitude_max == pytest.approx(robot.amplitude_max)
     assert isinstance(r30, RobotParams)
+
+
+def test_point_values_and_table(robot):
+    grid = sc.ScalingGrid((math.radians(30),), (0.5, 2.0), (0.0, 0.5, 1.0))
+    runs = [sc.ScalingRun(p, sc.plant_steady_state(robot, p)) for p in grid.pairs(robot)]
+    pts = sc.point_values(runs, robot)
+    assert len(pts["zeta"]) == 4  # the unequal runs have no point value
+    sym = pts["symmetric"]
+    assert np.all(np.isfinite(pts["K"][~sym])) and np.all(np.isnan(pts["K"][sym][:, 1:]))
+    assert np.all(np.isfinite(pts["K"][sym][:, 0]))
+    stats = sc.evaluate_fit(runs, robot, sc.default_scaling())
+    table = sc.fit_table_markdown({"a": stats, "b": stats})
+    assert table.count("\n") == 2 + 10 and "| K_m_r2 |" in table and "| n_runs | 6 | 6 |" in table
+    with pytest.raises(ValueError):
+        sc.point_values([r for r in runs if r.kind == "unequal"], robot)
