@@ -234,3 +234,13 @@ def test_point_values_and_table(robot):
     assert table.count("\n") == 2 + 10 and "| K_m_r2 |" in table and "| n_runs | 6 | 6 |" in table
     with pytest.raises(ValueError):
         sc.point_values([r for r in runs if r.kind == "unequal"], robot)
+
+
+def test_plant_is_mirror_symmetric_so_left_fin_shares_k(robot):
+    beat = robot.beat(math.radians(25), 2.0)
+    still = robot.beat(0.0, 1.0)
+    right = sc.steady_state(robot, BeatPair(beat, still)).velocity
+    left = sc.steady_state(robot, BeatPair(still, beat)).velocity
+    np.testing.assert_allclose(left, right * np.array([1.0, -1.0, -1.0]), rtol=1e-6, atol=1e-12)
+    k = sc.default_scaling()
+    assert k.factors(beat, "left") == k.factors(beat, "right")
