@@ -641,8 +641,16 @@ class IdentifiedScaling:
         """``(K_fx, K_fy, K_m)`` of eq. (10) for one fin's beat (same for both sides)."""
         side_sign(side)
         self.check_beat(beat)
-        k = self.values(min(beat.gammaA, self.amplitude_max), beat.zeta)
-        return (float(k[0]), float(k[1]), float(k[2]))
+        # scalar path (called per node by the allocation): the same terms as values()
+        x = min(beat.gammaA, self.amplitude_max) / self.amplitude_max
+        s = math.log(beat.zeta) / math.log(self.zeta_max)
+        terms = (1.0, x, x * x, s, abs(s), x * s, x * abs(s), s * s)
+        c = self.coefficients
+        return (
+            math.fsum(a * t for a, t in zip(c[0], terms, strict=True)),
+            math.fsum(a * t for a, t in zip(c[1], terms, strict=True)),
+            math.fsum(a * t for a, t in zip(c[2], terms, strict=True)),
+        )
 
 
 # --- identification end to end --------------------------------------------------------------------
