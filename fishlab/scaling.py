@@ -815,13 +815,19 @@ _SCHEMA: dict[str, dict[str, type]] = {
 }  # fmt: skip
 
 
+# the files that determine the identified numbers (a change in any of them marks the commit dirty)
+_SOURCES = (
+    "fishlab/scaling.py", "fishlab/model.py", "fishlab/fins.py", "fishlab/params.py", "data/robot.toml",
+)  # fmt: skip
+
+
 def _git_commit() -> str:
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10
         )
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", "fishlab", "data/robot.toml"],
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *_SOURCES],
             cwd=DATA_DIR.parent, capture_output=True, text=True, timeout=10,
         )  # fmt: skip
     except (OSError, subprocess.SubprocessError):
@@ -908,7 +914,7 @@ def scaling_toml(
     for section, stats in (("statistics_train", train), ("statistics_heldout", heldout)):
         lines += ["", f"[{section}]"]
         for key in _SCHEMA[section]:
-            lines.append(f"{key} = {int(stats[key])}" if key == "n_runs" else f"{key} = {_fmt(stats[key])}")
+            lines.append(f"{key} = {int(stats[key])}" if key == "n_runs" else f"{key} = {stats[key]:.6g}")
     return "\n".join(lines) + "\n"
 
 
