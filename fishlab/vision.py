@@ -106,9 +106,7 @@ class CameraCalibration:
         if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
             raise ValueError(f"{self.source}: image_size {self.image_size!r} must be two positive ints")
         # a proper quadrilateral: all four turns of the same sign (convex, no three in line)
-        turns = [
-            np.cross(c[(k + 1) % 4] - c[k], c[(k + 2) % 4] - c[(k + 1) % 4]) for k in range(4)
-        ]
+        turns = [_cross2(c[(k + 1) % 4] - c[k], c[(k + 2) % 4] - c[(k + 1) % 4]) for k in range(4)]
         if not (all(t > 1.0 for t in turns) or all(t < -1.0 for t in turns)):
             raise ValueError(
                 f"{self.source}: corners {c.tolist()} do not form a convex quadrilateral in the "
@@ -211,6 +209,12 @@ class CameraCalibration:
         return self._to_tank.copy()
 
 
+def _cross2(a, b):
+    """z-component of the cross product of 2-vectors (broadcasting over leading axes)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
 def _apply(H: np.ndarray, pts) -> np.ndarray:
     p = np.asarray(pts, dtype=float)
     if p.shape[-1] != 2 or p.ndim not in (1, 2):
@@ -242,7 +246,7 @@ def _refine_quad(points: np.ndarray, quad: np.ndarray) -> np.ndarray:
         d = b - a
         length = np.hypot(*d)
         t = ((points - a) @ d) / length**2
-        dist = np.abs(np.cross(d, points - a)) / length
+        dist = np.abs(_cross2(d, points - a)) / length
         sel = points[(t > 0.1) & (t < 0.9) & (dist < 4.0)]
         if len(sel) < 10:
             return quad
