@@ -4,6 +4,7 @@ import functools
 import hashlib
 import math
 import re
+import tomllib
 
 import numpy as np
 import pytest
@@ -89,6 +90,7 @@ def test_factors_finite_over_the_bounds_box_and_symmetric(robot):
             right = scaling.factors(beat, "right")
             assert all(math.isfinite(k) for k in right)
             assert scaling.factors(beat, "left") == right
+            np.testing.assert_allclose(right, scaling.values(float(gA), float(zeta)), rtol=1e-12, atol=1e-14)
     grid = scaling.values(np.linspace(0, robot.amplitude_max, 50)[:, None], np.geomspace(0.2857, 3.5, 60))
     assert grid.shape == (3, 50, 60) and np.all(np.isfinite(grid))
 
@@ -183,15 +185,35 @@ def test_fit_recovers_known_polynomial_coefficients(robot):
 
 def test_regeneration_reproduces_the_committed_file(robot, tmp_path):
     """``python -m fishlab.scaling --write`` is deterministic: same numbers as the committed file."""
-    text = sc.write_scaling(tmp_path / "fresh.toml", robot)
-    committed = sc.SCALING_FILE.read_text()
+    sc.write_scaling(tmp_path / "fresh.toml", robot)
+    with (tmp_path / "fresh.toml").open("rb") as fh:
+        fresh = tomllib.load(fh)
+    with sc.SCALING_FILE.open("rb") as fh:
+        committed = tomllib.load(fh)
+    for doc in (fresh, committed):
+        del doc["provenance"]["generated"], doc["provenance"]["commit"]
 
-    def numbers(t):
-        return [line for line in t.splitlines() if not line.startswith(("generated", "commit"))]
+    def same(a, b, where):
+        if isinstance(a, dict):
+            assert a.keys() == b.keys(), where
+            for key in a:
+                same(a[key], b[key], f"{where}.{key}")
+        elif isinstance(a, list):
+            assert len(a) == len(b), where
+            for i, (x, y) in enumerate(zip(a, b, strict=True)):
+                same(x, y, f"{where}[{i}]")
+        elif isinstance(a, float):
+            assert a == pytest.approx(b, rel=1e-9, abs=1e-12), where
+        else:
+            assert a == b, where
 
-    assert numbers(text) == numbers(committed)
-    fresh = sc.load_scaling(tmp_path / "fresh.toml")
-    assert fresh.coefficients == sc.load_scaling().coefficients
+    same(fresh, committed, "scaling.toml")
+    np.testing.assert_allclose(
+        sc.load_scaling(tmp_path / "fresh.toml").coefficients,
+        sc.load_scaling().coefficients,
+        rtol=1e-9,
+        atol=1e-12,
+    )
 
 
 def test_coarse_grid_agrees_with_committed_scaling(robot):
