@@ -1,0 +1,527 @@
+"""High-gain observers that turn camera poses into body-fixed velocities and accelerations.
+
+The paper (section IV) estimates the robot's velocities from the measured position and heading
+with a high-gain observer (HGO) and, for the identification of section IV-A, the body-fixed
+accelerations with an *extended* high-gain observer (EHGO). Neither is specified further; this
+module makes one consistent choice.
+
+Each inertial channel ``y in {X, Y, psi}`` is treated as a chain of integrators observed by
+
+    HGO  (order 2):  xh1' = xh2 + (a1/eps)(y - xh1),      xh2' = (a2/eps^2)(y - xh1)
+    EHGO (order 3):  xh1' = xh2 + (a1/eps)(y - xh1),      xh2' = xh3 + (a2/eps^2)(y - xh1),
+                     xh3' = (a3/eps^3)(y - xh1)
+
+with the coefficients of ``(s + 1)^n`` (``a = (2, 1)`` and ``(3, 3, 1)``): every observer pole
+sits at ``-1/eps``. Small ``eps`` means fast convergence and little lag but amplified
+measurement noise (roughly ``eps^-1/2`` for rates and ``eps^-3/2`` for accelerations); notebook 03
+shows the trade-off. Between camera samples the measurement is interpolated linearly (a
+first-order hold, causal because both end samples are known when the later one arrives) and the
+observer is advanced exactly with a matrix exponential, so any sample interval is stable. A
+missing frame (``pose=None``, no marker found) only predicts (chain of integrators, no
+correction); when the next pose arrives the gap is treated as one longer sample interval.
+
+Heading measurements arrive wrapped to ``(-pi, pi]``; each one is unwrapped against the
+observer's own prediction, so the heading estimate is continuous through any number of turns
+and across gaps. Body-fixed quantities follow from the inertial rates and the estimated heading:
+
+    v_cx =  cos(psi) X' + sin(psi) Y',       v_cy = -sin(psi) X' + cos(psi) Y',   omega_z = psi'
+    dv_cx/dt =  cos(psi) X'' + sin(psi) Y'' + omega_z v_cy
+    dv_cy/dt = -sin(psi) X'' + cos(psi) Y'' - omega_z v_cx,       d omega_z/dt = psi''
+
+(the kinematics of eq. (7) inverted; the accelerations are the time derivatives of the
+body-fixed velocities, i.e. the left-hand side of eq. (7)). Gains and the camera model live in
+``data/observer.toml`` (:func:`ObserverParams.default`, :func:`CameraModel.default`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from scipy.linalg import expm
+
+from fishlab.params import ParameterError, data_path, load_toml_table
+
+__all__ = [
+    "CameraModel",
+    "ObserverEstimate",
+    "ObserverParams",
+    "PoseObserver",
+    "StateEstimates",
+    "estimate_states",
+    "wrap_angle",
+]
+
+_OBSERVER_SCHEMA = {
+    "observer": {
+        "epsilon": "epsilon",
+        "epsilon_extended": "epsilon_extended",
+        "max_gap": "max_gap",
+        "warmup": "warmup",
+    },
+    "camera": {
+        "frame_rate": "frame_rate",
+        "image_width_px": "image_width_px",
+        "tank_length": "tank_length",
+        "marker_noise_px": "marker_noise_px",
+        "marker_separation": "marker_separation",
+        "dropout_probability": "dropout_probability",
+    },
+}
+
+
+def _load(path=None) -> tuple[dict[str, float], str]:
+    path = data_path("observer.toml") if path is None else path
+    return load_toml_table(path, _OBSERVER_SCHEMA), str(path)
+
+
+def wrap_angle(angle):
+    """Wrap angles in rad to ``[-pi, pi)``."""
+    return (np.asarray(angle, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """Observer settings (``[observer]`` of ``data/observer.toml``).
+
+    Attributes
+    ----------
+    epsilon : float
+        s, HGO gain parameter (all poles at ``-1/epsilon``).
+    epsilon_extended : float
+        s, the EHGO's gain parameter.
+    max_gap : float
+        s, an estimate is flagged invalid when the last measured pose is older than this.
+    warmup : float
+        -, estimates are flagged invalid until ``warmup * epsilon`` s after a reset.
+    """
+
+    epsilon: float
+    epsilon_extended: float
+    max_gap: float
+    warmup: float
+    source: str = "<ObserverParams>"
+
+    def __post_init__(self):
+        for name in ("epsilon", "epsilon_extended", "max_gap"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ParameterError(f"{self.source}: [observer] {name} = {value!r} must be > 0")
+        if not (isinstance(self.warmup, int | float) and math.isfinite(self.warmup) and self.warmup >= 0):
+            raise ParameterError(f"{self.source}: [observer] warmup = {self.warmup!r} must be >= 0")
+
+    @classmethod
+    def default(cls, path=None) -> ObserverParams:
+        """Load ``data/observer.toml`` (or ``path``)."""
+        values, source = _load(path)
+        keys = ("epsilon", "epsilon_extended", "max_gap", "warmup")
+        return cls(**{k: values[k] for k in keys}, source=source)
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Overhead-camera measurement model (``[camera]`` of ``data/observer.toml``).
+
+    The pose is the mean of two marker centroids (position) and the direction from the posterior
+    to the anterior marker (heading), as in section IV. Each centroid has independent Gaussian
+    noise of ``marker_noise_px`` pixels per axis; one pixel is ``tank_length / image_width_px``
+    metres (1280 px over 2.3 m: 1.8 mm/px).
+
+    Attributes
+    ----------
+    frame_rate : Hz.  image_width_px : px.  tank_length : m.  marker_noise_px : px.
+    marker_separation : m.  dropout_probability : - (a frame without a usable marker pair).
+    """
+
+    frame_rate: float
+    image_width_px: float
+    tank_length: float
+    marker_noise_px: float
+    marker_separation: float
+    dropout_probability: float
+    source: str = "<CameraModel>"
+
+    def __post_init__(self):
+        for name in ("frame_rate", "image_width_px", "tank_length", "marker_separation"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ParameterError(f"{self.source}: [camera] {name} = {value!r} must be > 0")
+        if not (math.isfinite(self.marker_noise_px) and self.marker_noise_px >= 0):
+            raise ParameterError(f"{self.source}: [camera] marker_noise_px = {self.marker_noise_px!r} must be >= 0")
+        if not 0.0 <= self.dropout_probability < 1.0:
+            raise ParameterError(
+                f"{self.source}: [camera] dropout_probability = {self.dropout_probability!r} must be in [0, 1)"
+            )
+
+    @classmethod
+    def default(cls, path=None) -> CameraModel:
+        """Load ``data/observer.toml`` (or ``path``)."""
+        values, source = _load(path)
+        keys = ("frame_rate", "image_width_px", "tank_length", "marker_noise_px", "marker_separation",
+                "dropout_probability")  # fmt: skip
+        return cls(**{k: values[k] for k in keys}, source=source)
+
+    def with_values(self, **changes) -> CameraModel:
+        """A copy with some fields changed (validated again)."""
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+    @property
+    def metres_per_px(self) -> float:
+        """Size of one pixel on the tank in m."""
+        return self.tank_length / self.image_width_px
+
+    @property
+    def marker_noise(self) -> float:
+        """One marker centroid's noise standard deviation per axis in m."""
+        return self.marker_noise_px * self.metres_per_px
+
+    @property
+    def position_noise(self) -> float:
+        """Noise standard deviation of the pose's X and Y (mean of two markers) in m."""
+        return self.marker_noise / math.sqrt(2.0)
+
+    @property
+    def heading_noise(self) -> float:
+        """Noise standard deviation of the heading in rad (small-noise limit)."""
+        return math.sqrt(2.0) * self.marker_noise / self.marker_separation
+
+    def measure(self, times, states, rng: np.random.Generator) -> np.ndarray:
+        """Simulated camera poses of true ``states`` (n, 6) at ``times`` (n,) s.
+
+        Each marker (anterior at ``+d/2`` along the body axis, posterior at ``-d/2``) gets
+        Gaussian pixel noise; the pose is their mean and the heading their direction, wrapped
+        to ``[-pi, pi)``. Frames dropped with ``dropout_probability`` are NaN rows.
+
+        Returns
+        -------
+        ndarray, shape (n, 3)
+            ``(X, Y, psi)`` in m, m, rad.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError("measure: rng must be a numpy.random.Generator")
+        states = np.asarray(states, dtype=float)
+        times = np.asarray(times, dtype=float)
+        if states.ndim != 2 or states.shape[1] < 3 or states.shape[0] != times.shape[0]:
+            raise ValueError("measure: states must have shape (n, >=3) matching times (n,)")
+        half = 0.5 * self.marker_separation
+        axis = np.stack([np.cos(states[:, 2]), np.sin(states[:, 2])], axis=1)
+        head = states[:, :2] + half * axis + rng.normal(0.0, self.marker_noise, (len(times), 2))
+        tail = states[:, :2] - half * axis + rng.normal(0.0, self.marker_noise, (len(times), 2))
+        centre = 0.5 * (head + tail)
+        d = head - tail
+        psi = wrap_angle(np.arctan2(d[:, 1], d[:, 0]))
+        poses = np.column_stack([centre, psi])
+        drop = rng.random(len(times)) < self.dropout_probability
+        poses[drop] = np.nan
+        return poses
+
+
+# --- the observer's linear core ------------------------------------------------------------
+def _coefficients(order: int) -> np.ndarray:
+    return np.array([math.comb(order, k) for k in range(1, order + 1)], dtype=float)
+
+
+@lru_cache(maxsize=256)
+def _transition(order: int, epsilon: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact one-interval map of the observer with a first-order-hold measurement.
+
+    ``x(dt) = Ad x(0) + G0 y0 + G1 (y1 - y0) / dt``.
+    """
+    a = _coefficients(order)
+    gains = a / epsilon ** np.arange(1, order + 1)
+    A = np.diag(np.ones(order - 1), 1)
+    A[:, 0] -= gains
+    M = np.zeros((order + 2, order + 2))
+    M[:order, :order] = A
+    M[:order, order] = gains
+    M[order, order + 1] = 1.0
+    E = expm(M * dt)
+    return E[:order, :order].copy(), E[:order, order].copy(), E[:order, order + 1].copy()
+
+
+def _predict_matrix(order: int, dt: float) -> np.ndarray:
+    """Open-loop chain of integrators over ``dt`` (constant velocity or acceleration)."""
+    P = np.eye(order)
+    for i in range(order):
+        for j in range(i + 1, order):
+            P[i, j] = dt ** (j - i) / math.factorial(j - i)
+    return P
+
+
+@dataclass(frozen=True)
+class ObserverEstimate:
+    """One observer output.
+
+    Attributes
+    ----------
+    t : float
+        s.
+    pose : ndarray (3,)
+        ``(X, Y, psi)`` in m, m, rad; heading unwrapped (continuous).
+    velocity_body : ndarray (3,)
+        ``(v_cx, v_cy, omega_z)`` in m/s, m/s, rad/s.
+    acceleration_body : ndarray (3,) or None
+        ``(dv_cx/dt, dv_cy/dt, d omega_z/dt)`` in m/s^2, m/s^2, rad/s^2 (extended observer only).
+    valid : bool
+        False during the warm-up after a reset, when the last pose is older than ``max_gap``,
+        and before the first pose.
+    measured : bool
+        True when this step used a measured pose (False: prediction only).
+    """
+
+    t: float
+    pose: np.ndarray
+    velocity_body: np.ndarray
+    acceleration_body: np.ndarray | None
+    valid: bool
+    measured: bool
+
+    def state(self) -> np.ndarray:
+        """``(X, Y, psi, v_cx, v_cy, omega_z)``, shape (6,)."""
+        return np.concatenate([self.pose, self.velocity_body])
+
+
+def _body_frame(inertial: np.ndarray, extended: bool):
+    """Body-fixed velocity (and acceleration) from channel states ``inertial`` (3, order)."""
+    psi = inertial[2, 0]
+    c, s = math.cos(psi), math.sin(psi)
+    xd, yd, wz = inertial[0, 1], inertial[1, 1], inertial[2, 1]
+    vx = c * xd + s * yd
+    vy = -s * xd + c * yd
+    vel = np.array([vx, vy, wz])
+    if not extended:
+        return vel, None
+    xdd, ydd, wd = inertial[0, 2], inertial[1, 2], inertial[2, 2]
+    acc = np.array([c * xdd + s * ydd + wz * vy, -s * xdd + c * ydd - wz * vx, wd])
+    return vel, acc
+
+
+class PoseObserver:
+    """High-gain observer (``extended=False``) or extended HGO (``extended=True``) of the pose.
+
+    Parameters
+    ----------
+    epsilon : float, optional
+        Gain parameter in s (poles at ``-1/epsilon``). Default: ``epsilon`` (HGO) or
+        ``epsilon_extended`` (EHGO) from ``data/observer.toml``.
+    extended : bool
+        Also estimate accelerations (third-order chain per channel).
+    params : ObserverParams, optional
+        Validity settings (``max_gap``, ``warmup``) and default gains.
+
+    Use ``reset(t0, pose0)`` then ``update(t, pose)`` for every camera frame, ``pose=None``
+    for a frame without markers. Outputs are always finite.
+    """
+
+    def __init__(self, epsilon: float | None = None, extended: bool = False, params: ObserverParams | None = None):
+        self.params = ObserverParams.default() if params is None else params
+        if epsilon is None:
+            epsilon = self.params.epsilon_extended if extended else self.params.epsilon
+        if not (isinstance(epsilon, int | float) and math.isfinite(epsilon) and epsilon > 0):
+            raise ValueError(f"PoseObserver: epsilon = {epsilon!r} s must be a finite number > 0")
+        self.epsilon = float(epsilon)
+        self.extended = bool(extended)
+        self.order = 3 if extended else 2
+        self._base = None  # channel states (3, order) at the last measured pose
+        self._t_base = math.nan
+        self._y_base = np.zeros(3)
+        self._t0 = math.nan
+        self._last = None
+
+    # --- life cycle -------------------------------------------------------------------------
+    def reset(self, t0: float, pose0) -> ObserverEstimate:
+        """Start at time ``t0`` (s) at measured ``pose0 = (X, Y, psi)`` with zero rates."""
+        t0 = float(t0)
+        pose0 = self._checked_pose(pose0, "reset")
+        if pose0 is None or not math.isfinite(t0):
+            raise ValueError("PoseObserver.reset: t0 and pose0 must be finite")
+        self._base = np.zeros((3, self.order))
+        self._base[:, 0] = pose0
+        self._y_base = pose0.copy()
+        self._t_base = t0
+        self._t0 = t0
+        self._last = self._estimate(t0, self._base, measured=True)
+        return self._last
+
+    @staticmethod
+    def _checked_pose(pose, where):
+        if pose is None:
+            return None
+        arr = np.asarray(pose, dtype=float).reshape(-1)
+        if arr.shape != (3,):
+            raise ValueError(f"PoseObserver.{where}: pose must be (X, Y, psi), got shape {arr.shape}")
+        if np.any(np.isnan(arr)):
+            return None  # a NaN pose is a missing frame
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"PoseObserver.{where}: pose must be finite, got {arr!r}")
+        return arr
+
+    def update(self, t: float, pose=None) -> ObserverEstimate:
+        """Advance to time ``t`` (s) with the measured pose (m, m, rad; heading may be wrapped),
+        or ``None``/NaN when the frame has no marker (prediction only). Returns the estimate."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError("PoseObserver.update: t must be finite")
+        pose = self._checked_pose(pose, "update")
+        if self._base is None:
+            if pose is None:
+                zero = np.zeros(3)
+                return ObserverEstimate(t, zero, zero.copy(), zero.copy() if self.extended else None,
+                                        False, False)  # fmt: skip
+            return self.reset(t, pose)
+        dt = t - self._t_base
+        if dt < -1e-12 or (self._last is not None and t < self._last.t - 1e-12):
+            raise ValueError(f"PoseObserver.update: time went backwards ({t} s after {self._last.t} s)")
+        if dt <= 1e-12:
+            if pose is not None:  # a repeated time stamp: keep the first pose
+                return self._last
+            return self._last
+        predicted = self._base @ _predict_matrix(self.order, dt).T
+        if pose is None:
+            self._last = self._estimate(t, predicted, measured=False)
+            return self._last
+        y = pose.copy()
+        y[2] = predicted[2, 0] + float(wrap_angle(y[2] - predicted[2, 0]))
+        Ad, G0, G1 = _transition(self.order, self.epsilon, round(dt, 12))
+        slope = (y - self._y_base) / dt
+        self._base = self._base @ Ad.T + np.outer(self._y_base, G0) + np.outer(slope, G1)
+        self._y_base = y
+        self._t_base = t
+        self._last = self._estimate(t, self._base, measured=True)
+        return self._last
+
+    def _estimate(self, t, inertial, measured) -> ObserverEstimate:
+        vel, acc = _body_frame(inertial, self.extended)
+        valid = (t - self._t_base <= self.params.max_gap + 1e-12) and (
+            t - self._t0 >= self.params.warmup * self.epsilon - 1e-12
+        )
+        return ObserverEstimate(t, inertial[:, 0].copy(), vel, acc, bool(valid), bool(measured))
+
+    def state(self) -> np.ndarray:
+        """Latest ``(X, Y, psi, v_cx, v_cy, omega_z)``, shape (6,) (what controllers consume)."""
+        if self._last is None:
+            raise ValueError("PoseObserver.state: no pose received yet (call reset or update first)")
+        return self._last.state()
+
+    def inertial_state(self) -> np.ndarray:
+        """Latest channel states (3, order): rows X, Y, psi; columns value, rate (, 2nd rate)."""
+        if self._base is None or self._last is None:
+            raise ValueError("PoseObserver.inertial_state: no pose received yet")
+        dt = self._last.t - self._t_base
+        return self._base @ _predict_matrix(self.order, dt).T
+
+
+@dataclass(frozen=True)
+class StateEstimates:
+    """Batch observer output: arrays over the samples (see :func:`estimate_states`).
+
+    Attributes
+    ----------
+    t : (n,) s.  pose : (n, 3) m, m, rad (unwrapped).  velocity_body : (n, 3) m/s, m/s, rad/s.
+    acceleration_body : (n, 3) m/s^2, m/s^2, rad/s^2, or None (non-extended).
+    valid : (n,) bool.  measured : (n,) bool.
+    """
+
+    t: np.ndarray
+    pose: np.ndarray
+    velocity_body: np.ndarray
+    acceleration_body: np.ndarray | None
+    valid: np.ndarray
+    measured: np.ndarray
+
+    @property
+    def state(self) -> np.ndarray:
+        """``(X, Y, psi, v_cx, v_cy, omega_z)`` per sample, shape (n, 6)."""
+        return np.column_stack([self.pose, self.velocity_body])
+
+
+def _run(times, poses, epsilon, extended, params):
+    obs = PoseObserver(epsilon=epsilon, extended=extended, params=params)
+    n = len(times)
+    inertial = np.zeros((n, 3, obs.order))
+    valid = np.zeros(n, dtype=bool)
+    measured = np.zeros(n, dtype=bool)
+    for k in range(n):
+        pose = poses[k]
+        est = obs.update(times[k], None if np.any(np.isnan(pose)) else pose)
+        valid[k] = est.valid
+        measured[k] = est.measured
+        if obs._base is not None:
+            inertial[k] = obs.inertial_state()
+    return inertial, valid, measured
+
+
+def estimate_states(
+    times,
+    poses,
+    epsilon: float | None = None,
+    extended: bool = True,
+    two_sided: bool = False,
+    params: ObserverParams | None = None,
+) -> StateEstimates:
+    """Run the observer over a recorded pose sequence (batch form, for identification).
+
+    Parameters
+    ----------
+    times : array_like (n,)
+        Strictly increasing sample times in s.
+    poses : array_like (n, 3)
+        Measured ``(X, Y, psi)`` in m, m, rad (heading may be wrapped); NaN rows are frames
+        without markers. The first row must be a measured pose.
+    epsilon : float, optional
+        Observer gain parameter in s (default from ``data/observer.toml``).
+    extended : bool
+        Use the extended HGO and also return accelerations.
+    two_sided : bool
+        Offline only: run the observer forward and backward in time and average the two inertial
+        estimates, which cancels the observer's lag to first order (a zero-phase smoother). Not
+        causal, so never for control.
+
+    Returns
+    -------
+    StateEstimates
+    """
+    times = np.asarray(times, dtype=float)
+    poses = np.asarray(poses, dtype=float)
+    if times.ndim != 1 or poses.shape != (len(times), 3):
+        raise ValueError(f"estimate_states: need times (n,) and poses (n, 3), got {times.shape}, {poses.shape}")
+    if len(times) < 2 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise ValueError("estimate_states: times must be finite, strictly increasing, at least 2 samples")
+    if np.any(np.isnan(poses[0])):
+        raise ValueError("estimate_states: the first pose must be measured (not NaN)")
+    if np.any(np.isinf(poses)):
+        raise ValueError("estimate_states: poses must be finite or NaN (missing)")
+    params = ObserverParams.default() if params is None else params
+    inertial, valid, measured = _run(times, poses, epsilon, extended, params)
+    if two_sided:
+        last = np.flatnonzero(~np.any(np.isnan(poses), axis=1))[-1]
+        rev = np.arange(last, -1, -1)
+        back, valid_b, _ = _run(-times[rev], poses[rev], epsilon, extended, params)
+        back_full = inertial.copy()
+        back_full[rev] = back
+        back_full[:, :, 1] *= -1.0  # d/d(-t) = -d/dt; the second derivative keeps its sign
+        # headings: the two passes unwrap independently; align the backward one to the forward one
+        shift = 2.0 * math.pi * np.round((inertial[:, 2, 0] - back_full[:, 2, 0]) / (2.0 * math.pi))
+        back_full[:, 2, 0] += shift
+        valid_b_full = np.zeros(len(times), dtype=bool)
+        valid_b_full[rev] = valid_b
+        # weights: average where both passes are valid, else take the valid one (warm-up ends)
+        w_f = np.where(valid | ~valid_b_full, 1.0, 0.0)
+        w_b = np.where(valid_b_full | ~valid, 1.0, 0.0)
+        w_b[last + 1 :] = 0.0
+        w_f = w_f / (w_f + w_b)
+        inertial = w_f[:, None, None] * inertial + (1.0 - w_f)[:, None, None] * back_full
+        valid = valid | valid_b_full
+    n = len(times)
+    vel = np.zeros((n, 3))
+    acc = np.zeros((n, 3)) if extended else None
+    for k in range(n):
+        v, a = _body_frame(inertial[k], extended)
+        vel[k] = v
+        if extended:
+            acc[k] = a
+    return StateEstimates(times.copy(), inertial[:, :, 0].copy(), vel, acc, valid, measured)

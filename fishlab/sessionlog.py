@@ -1,0 +1,212 @@
+"""The live-session log: one folder per session with ``header.json`` and ``log.csv``.
+
+A live session (or a simulated experiment) writes one CSV row per camera frame / control step;
+each row is flushed and ``os.fsync``-ed, so after a crash everything up to the last complete
+line is readable (:func:`read_session` ignores a truncated last line). The column list and the
+header keys are documented in ``data/README.md``. CSV and JSON only, never pickle.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["COLUMNS", "FLAGS", "SessionLog", "read_session", "git_commit"]
+
+#: CSV columns in order, with their units (the README table is generated from the same list).
+COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("t", "s", "time since the session started"),
+    ("X_meas", "m", "measured X (mean of the two markers); NaN when no marker pair was found"),
+    ("Y_meas", "m", "measured Y; NaN when missing"),
+    ("psi_meas", "rad", "measured heading, wrapped to [-pi, pi); NaN when missing"),
+    ("X_est", "m", "observer estimate of X"),
+    ("Y_est", "m", "observer estimate of Y"),
+    ("psi_est", "rad", "observer estimate of the heading (unwrapped)"),
+    ("vx_est", "m/s", "observer estimate of v_cx (body-fixed surge)"),
+    ("vy_est", "m/s", "observer estimate of v_cy (body-fixed sway)"),
+    ("wz_est", "rad/s", "observer estimate of omega_z"),
+    ("X_ref", "m", "reference X_r (NaN when no reference, e.g. identification runs)"),
+    ("Y_ref", "m", "reference Y_r"),
+    ("psi_ref", "rad", "reference psi_r"),
+    ("gamma_AR", "rad", "commanded right-fin amplitude in force at t"),
+    ("gamma_AL", "rad", "commanded left-fin amplitude in force at t"),
+    ("zeta", "-", "commanded power/recovery ratio zeta_f in force at t"),
+    ("beat_time", "s", "time since the current fin beat started (phase of eq. 9); NaN if unknown"),
+    ("solve_time", "s", "controller wall-clock time of the step that produced the command"),
+    ("flags", "-", "bit mask, see FLAGS"),
+)
+
+#: Bits of the ``flags`` column.
+FLAGS = {
+    "pose_missing": 1,  # no marker pair in this frame (X_meas, Y_meas, psi_meas are NaN)
+    "estimate_invalid": 2,  # observer in warm-up or beyond max_gap
+    "command_saturated": 4,  # the controller's command was clipped to the fin-beat bounds
+    "link_error": 8,  # the command could not be sent / was not acknowledged
+    "new_command": 16,  # a new command was issued at this row (a control step)
+}
+
+_NAMES = tuple(c[0] for c in COLUMNS)
+
+
+def git_commit(path=None) -> str | None:
+    """The repository's current commit hash, or None when git or the repository is unavailable."""
+    cwd = Path(__file__).resolve().parent if path is None else Path(path)
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, timeout=5, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else None
+
+
+def _format(value) -> str:
+    v = float(value)
+    if math.isnan(v):
+        return "nan"
+    if not math.isfinite(v):
+        raise ValueError(f"session log values must be finite or NaN, got {value!r}")
+    return repr(v)
+
+
+class SessionLog:
+    """Append-only writer of one session folder (use :meth:`create`).
+
+    Every :meth:`append` writes one CSV line, flushes it and calls ``os.fsync``.
+    Usable as a context manager (closes the file).
+    """
+
+    def __init__(self, folder: Path, handle):
+        self.folder = Path(folder)
+        self._fh = handle
+        self.rows = 0
+
+    @classmethod
+    def create(cls, folder, header: dict, overwrite: bool = False) -> SessionLog:
+        """Create ``folder`` with ``header.json`` and ``log.csv`` (column row only).
+
+        Parameters
+        ----------
+        folder : path
+            Created if needed; refuses to overwrite an existing log unless ``overwrite``.
+        header : dict
+            JSON-serialisable session description (parameters, gains, calibration, ...). The keys
+            ``format``, ``columns``, ``units`` and ``git_commit`` are added (the commit when
+            available and not given).
+        """
+        folder = Path(folder)
+        if not isinstance(header, dict):
+            raise ValueError("SessionLog.create: header must be a dict")
+        folder.mkdir(parents=True, exist_ok=True)
+        log = folder / "log.csv"
+        if log.exists() and not overwrite:
+            raise ValueError(f"SessionLog.create: {log} exists (pass overwrite=True to replace it)")
+        full = dict(header)
+        full.setdefault("git_commit", git_commit())
+        full["format"] = "fishlab-session-1"
+        full["columns"] = list(_NAMES)
+        full["units"] = {name: unit for name, unit, _ in COLUMNS}
+        try:
+            text = json.dumps(full, indent=2, sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"SessionLog.create: header is not JSON-serialisable ({exc})") from None
+        (folder / "header.json").write_text(text + "\n", encoding="utf-8")
+        fh = log.open("w", encoding="utf-8", newline="")
+        fh.write(",".join(_NAMES) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+        return cls(folder, fh)
+
+    def append(self, row: dict) -> None:
+        """Write one row (keys = :data:`COLUMNS` names; missing numeric keys are NaN, ``flags`` 0).
+
+        Unknown keys raise ``ValueError``; the line is flushed and fsync-ed.
+        """
+        if self._fh is None:
+            raise ValueError("SessionLog.append: log is closed")
+        unknown = set(row) - set(_NAMES)
+        if unknown:
+            raise ValueError(f"SessionLog.append: unknown columns {sorted(unknown)}")
+        if "t" not in row:
+            raise ValueError("SessionLog.append: column 't' is required")
+        flags = int(row.get("flags", 0))
+        if flags < 0:
+            raise ValueError("SessionLog.append: flags must be >= 0")
+        cells = [_format(row.get(name, math.nan)) for name in _NAMES[:-1]] + [str(flags)]
+        self._fh.write(",".join(cells) + "\n")
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self.rows += 1
+
+    def close(self) -> None:
+        """Close the CSV file (idempotent)."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+    def __enter__(self) -> SessionLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_session(folder) -> tuple[dict, dict[str, np.ndarray]]:
+    """Read a session folder written by :class:`SessionLog`.
+
+    Returns
+    -------
+    header : dict
+        The parsed ``header.json``.
+    data : dict of ndarray
+        One float array per column (``flags`` as int64), all complete lines. A truncated or
+        malformed *last* line (an interrupted write) is ignored; a malformed line before it
+        raises ``ValueError``.
+    """
+    folder = Path(folder)
+    try:
+        header = json.loads((folder / "header.json").read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"read_session: {folder / 'header.json'} not found") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"read_session: {folder / 'header.json'} is not valid JSON ({exc})") from None
+    try:
+        text = (folder / "log.csv").read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"read_session: {folder / 'log.csv'} not found") from None
+    complete = text.endswith("\n")
+    lines = text.split("\n")
+    if complete:
+        lines = lines[:-1]
+    rows = list(csv.reader(io.StringIO("\n".join(lines))))
+    if not rows:
+        raise ValueError(f"read_session: {folder / 'log.csv'} has no column row")
+    names = rows[0]
+    missing = [n for n in ("t", "X_meas", "Y_meas", "psi_meas") if n not in names]
+    if missing:
+        raise ValueError(f"read_session: log.csv lacks columns {missing}")
+    body = rows[1:]
+    if not complete and body:
+        body = body[:-1]  # the last line was cut mid-write
+    values = []
+    for k, cells in enumerate(body):
+        try:
+            if len(cells) != len(names):
+                raise ValueError("wrong number of cells")
+            values.append([float(c) for c in cells])
+        except ValueError as exc:
+            if k == len(body) - 1:
+                break  # a garbled final line: ignore
+            raise ValueError(f"read_session: log.csv line {k + 2} is malformed ({exc})") from None
+    arr = np.array(values, dtype=float).reshape(-1, len(names))
+    data = {name: arr[:, j].copy() for j, name in enumerate(names)}
+    if "flags" in data:
+        data["flags"] = data["flags"].astype(np.int64)
+    return header, data
