@@ -495,10 +495,10 @@ def evaluate_fit(runs: Sequence[ScalingRun], robot: RobotParams, scaling) -> dic
         averaged force ``sum_fins K fbar`` explains (1 is perfect, <= 0 no better than a
         constant); ``<K>_rms``, the RMS error of ``K`` against the point values of
         :func:`point_factors` (single-fin and symmetric runs whose ``|fbar|`` is above 10 % of the
-        largest: away from ``zeta = 1``). Then the averaged model's equilibrium against the plant's
-        cycle-averaged velocity: ``speed_nrmse`` (RMS ``|v_model - v_plant|`` over RMS
-        ``|v_plant|``, planar velocity), ``omega_nrmse`` (same for ``omega_z``), ``omega_rms``
-        (rad/s) and ``n_runs``.
+        largest: away from ``zeta = 1``; absent when no run qualifies). Then the averaged model's
+        equilibrium against the plant's cycle-averaged velocity: ``speed_nrmse`` (RMS
+        ``|v_model - v_plant|`` over RMS ``|v_plant|``, planar velocity), ``omega_nrmse`` (same for
+        ``omega_z``), ``omega_rms`` (rad/s) and ``n_runs``.
     """
     A, rhs, scale = _run_arrays(runs, robot)
     pred = np.zeros_like(rhs)
@@ -519,7 +519,8 @@ def evaluate_fit(runs: Sequence[ScalingRun], robot: RobotParams, scaling) -> dic
             point = point_factors(robot, run.pair, run.steady.velocity).as_tuple()[k]
             if point is not None:
                 errs.append(scaling.factors(run.pair.right, "right")[k] - point)
-        stats[f"{name}_rms"] = float(np.sqrt(np.mean(np.square(errs))))
+        if errs:  # absent when no run has a point value for this component (e.g. only unequal runs)
+            stats[f"{name}_rms"] = float(np.sqrt(np.mean(np.square(errs))))
     dv, vp, dw, wp = [], [], [], []
     for run in runs:
         v = averaged_equilibrium(robot, run.pair, scaling, guess=run.steady.velocity)
@@ -791,7 +792,10 @@ def fit_table_markdown(stats: dict[str, dict[str, float]]) -> str:
     rows += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
     lines = ["| statistic | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for row in rows:
-        cells = [f"{int(stats[n][row])}" if row == "n_runs" else f"{stats[n][row]:.4g}" for n in names]
+        cells = []
+        for n in names:
+            value = stats[n].get(row)  # a statistic may be absent (see evaluate_fit)
+            cells.append("n/a" if value is None else f"{int(value)}" if row == "n_runs" else f"{value:.4g}")
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

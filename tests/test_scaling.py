@@ -254,8 +254,12 @@ def test_point_values_and_table(robot):
     stats = sc.evaluate_fit(runs, robot, sc.default_scaling())
     table = sc.fit_table_markdown({"a": stats, "b": stats})
     assert table.count("\n") == 2 + 10 and "| K_m_r2 |" in table and "| n_runs | 6 | 6 |" in table
+    unequal = [r for r in runs if r.kind == "unequal"]
     with pytest.raises(ValueError):
-        sc.point_values([r for r in runs if r.kind == "unequal"], robot)
+        sc.point_values(unequal, robot)
+    only_unequal = sc.evaluate_fit(unequal, robot, sc.default_scaling())
+    assert "K_fx_rms" not in only_unequal and all(math.isfinite(v) for v in only_unequal.values())
+    assert "| K_fx_rms | n/a |" in sc.fit_table_markdown({"u": only_unequal})
 
 
 def test_plant_is_mirror_symmetric_so_left_fin_shares_k(robot):
