@@ -49,6 +49,8 @@ __all__ = [
     "propagate_auxiliary",
     "simulate_closed_loop",
     "tracking_error",
+    "unrealised",
+    "v2_increase",
     "wrap_angle",
 ]
 
@@ -500,8 +502,9 @@ def simulate_closed_loop(
     state0,
     duration: float,
     realise: Callable[[np.ndarray], np.ndarray] | None = None,
-    dt: float = 0.01,
+    dt: float = 0.05,
     continuous: bool = True,
+    record_dt: float | None = None,
 ) -> ClosedLoopResult:
     """Simulate the averaged model (10) in closed loop with the outer loop, RK4 with step ``dt``.
 
@@ -510,10 +513,13 @@ def simulate_closed_loop(
     plant (the setting of the Lyapunov analysis, where ``dV2/dt`` equals (35)).
     ``continuous=False``: ``v, u`` are held over each ``controller.sample_time`` and the auxiliary
     system (23) integrated with ``u - v``, ``X_e``, ``Y_e`` held at the sample's values, as in
-    :meth:`Backstepping.step`. Starts from and leaves ``controller.aux``.
+    :meth:`Backstepping.step`. Starts from and leaves ``controller.aux``. Rows are recorded
+    every ``record_dt`` s (default ``dt``; rounded to a multiple of ``dt``); ``v, u`` in a row
+    are those acting at that instant.
     """
     if not (math.isfinite(duration) and duration > 0 and math.isfinite(dt) and dt > 0):
         raise ValueError("simulate_closed_loop: duration and dt must be > 0")
+    every = 1 if record_dt is None else max(1, round(record_dt / dt))
     realise = (lambda v: v) if realise is None else realise
     robot, z = controller.robot, controller.gains.zetas
     n = math.ceil(duration / dt - 1e-9)
@@ -544,10 +550,12 @@ def simulate_closed_loop(
         if not continuous and t >= next_sample - 1e-9:
             held = inputs(t, x, None)
             next_sample += controller.sample_time
-        e, ref, _ = evaluate(t, x)
-        v, u, _, _ = inputs(t, x, held)
-        mod, Z = controller.modified_errors(e, x[3:6], x[6:], ref)
-        rows.append((t, x.copy(), e, mod, Z, v, u, 0.5 * float(mod @ mod + Z @ Z)))
+        if i % every == 0 or i == n:
+            r = reference(t)
+            e = tracking_error(x[:3], r.X_r, r.Y_r, r.psi_r)
+            v, u, _, _ = inputs(t, x, held)
+            mod, Z = controller.modified_errors(e, x[3:6], x[6:], r.controller_tuple())
+            rows.append((t, x.copy(), e, mod, Z, v, u, 0.5 * float(mod @ mod + Z @ Z)))
         if i == n:
             break
         k1 = rhs(t, x, held)
@@ -561,3 +569,28 @@ def simulate_closed_loop(
         t=arr[0], x=arr[1][:, :6], aux=arr[1][:, 6:], error=arr[2], modified=arr[3], Z=arr[4],
         v=arr[5], u=arr[6], V2=arr[7],
     )  # fmt: skip
+
+
+def unrealised(v, u, u_range, rel: float = 0.01) -> np.ndarray:
+    """Which requested inputs the inner loop could not realise.
+
+    ``v, u``: arrays ``(n, 3)`` (or ``(3,)``) of nominal and realised inputs (m/s^2, m/s^2,
+    rad/s^2); ``u_range``: the attainable range per component, e.g. ``np.ptp(attainable, axis=0)``.
+    Returns a boolean array ``(n,)``: True where some ``|u_i - v_i| > rel * u_range_i``.
+    """
+    v = np.atleast_2d(np.asarray(v, dtype=float))
+    u = np.atleast_2d(np.asarray(u, dtype=float))
+    scale = _finite_vector(u_range, 3, "u_range")
+    if v.shape != u.shape or v.shape[1] != 3 or np.any(scale <= 0) or not rel > 0:
+        raise ValueError("unrealised: v, u must be (n, 3) alike, u_range > 0 and rel > 0")
+    return np.any(np.abs(u - v) > rel * scale, axis=1)
+
+
+def v2_increase(result: ClosedLoopResult, switch_times=(), window: float = 0.1) -> float:
+    """Largest increase of ``V2`` between consecutive records, ignoring records within
+    ``window`` s after a reference switch (where ``omega_r`` steps and ``Zbar_3`` jumps)."""
+    t = result.t[1:]
+    sw = np.asarray(switch_times, dtype=float).reshape(-1)
+    near = np.any((t[:, None] - sw[None, :] >= -1e-9) & (t[:, None] - sw[None, :] <= window), axis=1)
+    d = np.diff(result.V2)[~near]
+    return float(d.max()) if d.size else 0.0

@@ -1,4 +1,4 @@
-"""Fig. 2 of the paper: the dual-loop control scheme, drawn with matplotlib.
+"""Fig. 2 of the paper (the dual-loop control scheme) and the other figures of notebook 04.
 
 Outer loop (green dashed): tracking error (14), backstepping nominal inputs (36) and the auxiliary
 system (23) fed by the input mismatch ``u - v``. Inner loop (red dash-dotted): the fin-parameter
@@ -9,11 +9,15 @@ observer; both feed the outer loop.
 
 from __future__ import annotations
 
+import numpy as np
 from matplotlib.patches import FancyBboxPatch, Rectangle
 
 from fishlab.plotting import COLORS, new_figure
 
-__all__ = ["BLOCKS", "draw_dual_loop"]
+__all__ = ["BLOCKS", "draw_dual_loop", "plot_errors", "plot_inputs", "plot_attainable"]
+
+_ERROR_LABELS = ("$X_e$ (m)", "$Y_e$ (m)", "$\\psi_e$ (deg)")
+_INPUT_LABELS = ("$u_1$ (m/s$^2$)", "$u_2$ (m/s$^2$)", "$u_3$ (rad/s$^2$)")
 
 #: Block name -> (centre x, centre y, width, height, label), in the diagram's data units.
 BLOCKS: dict[str, tuple[float, float, float, float, str]] = {
@@ -97,3 +101,46 @@ def draw_dual_loop(ax=None):
     ax.set_aspect("equal")
     ax.axis("off")
     return fig, ax
+
+
+def plot_errors(axes, t, errors, label=None, **kwargs):
+    """Plot ``(X_e, Y_e, psi_e)`` (m, m, rad; shape (n, 3)) against ``t`` (s) on three axes,
+    heading in degrees."""
+    errors = np.asarray(errors, dtype=float)
+    for k, ax in enumerate(axes):
+        scale = 180.0 / np.pi if k == 2 else 1.0
+        ax.plot(t, scale * errors[:, k], label=label if k == 0 else None, **kwargs)
+        ax.set_ylabel(_ERROR_LABELS[k])
+    axes[-1].set_xlabel("t (s)")
+
+
+def plot_inputs(axes, t, v, u, attainable, outside=None):
+    """Nominal ``v`` (dashed) and realised ``u`` (solid) inputs, shape (n, 3), against ``t`` (s),
+    with the attainable range of each component shaded; ``outside`` (bool, (n,)) marks the
+    samples whose ``v`` the fins could not realise."""
+    lo, hi = np.min(attainable, axis=0), np.max(attainable, axis=0)
+    for k, ax in enumerate(axes):
+        ax.axhspan(lo[k], hi[k], color="0.85", lw=0, label="attainable range" if k == 0 else None)
+        ax.plot(t, v[:, k], "--", color=COLORS["backstepping"], label="nominal $v$" if k == 0 else None)
+        ax.plot(t, u[:, k], color=COLORS["averaged"], lw=1.0, label="realised $u$" if k == 0 else None)
+        if outside is not None and np.any(outside):
+            ax.plot(t[outside], v[outside, k], ".", ms=3, color=COLORS["pid"],
+                    label="$v$ not realised" if k == 0 else None)  # fmt: skip
+        ax.set_ylabel(_INPUT_LABELS[k])
+    axes[-1].set_xlabel("t (s)")
+
+
+def plot_attainable(axes, attainable, v=None, outside=None):
+    """Projections ``(u1, u2)``, ``(u1, u3)``, ``(u2, u3)`` of the attainable set (n, 3), with the
+    requested ``v`` (n, 3) on top (red where ``outside``)."""
+    pairs = ((0, 1), (0, 2), (1, 2))
+    for ax, (i, j) in zip(axes, pairs, strict=True):
+        ax.plot(attainable[:, i], attainable[:, j], ".", ms=1.5, color="0.6", label="attainable")
+        if v is not None:
+            inside = np.ones(len(v), bool) if outside is None else ~outside
+            ax.plot(v[inside, i], v[inside, j], ".", ms=3, color=COLORS["backstepping"], label="$v$ realised")
+            if outside is not None and np.any(outside):
+                red = COLORS["pid"]
+                ax.plot(v[outside, i], v[outside, j], ".", ms=3, color=red, label="$v$ not realised")
+        ax.set_xlabel(_INPUT_LABELS[i])
+        ax.set_ylabel(_INPUT_LABELS[j])
