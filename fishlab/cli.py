@@ -50,6 +50,56 @@ def _simulate(args) -> int:
     return 0
 
 
+def _live(args) -> int:
+    """A live tracking session: the real robot with --port or FISHLAB_HARDWARE=1, else the emulator."""
+    from fishlab.live import Session
+
+    session = Session(
+        controller=args.controller,
+        port=args.port,
+        realtime=True if args.port else not args.fast,
+        speed=args.speed,
+        log_root=args.log_root,
+    )
+    print(f"fishlab live: {'robot on ' + args.port if args.port else 'emulator'}, "
+          f"{args.controller}, {args.duration:g} s", flush=True)  # fmt: skip
+    result = session.run(args.duration)
+    err = result.position_error()
+    print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent; "
+          f"log: {result.log_dir}")  # fmt: skip
+    if len(err):
+        print(f"position error: mean {err.mean():.3f} m, final {err[-1]:.3f} m")
+    return 0 if result.reason == "completed" else 1
+
+
+def _emulate(args) -> int:
+    """A virtual robot on a pseudo-terminal: prints the port, serves it until Ctrl-C (or --duration)."""
+    from fishlab.emulator import RealClock, RobotEmulator
+    from fishlab.params import RobotParams
+
+    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    state0 = [args.x, args.y, math.radians(args.psi_deg), 0.0, 0.0, 0.0]
+    with RobotEmulator(robot, RealClock(), state0=state0).start() as emu:
+        print(f"robot emulator on {emu.port}", flush=True)
+        print(f"connect with fishlab.link.RobotLink({emu.port!r}) or `fishlab live --port {emu.port}`;"
+              " Ctrl-C stops", flush=True)  # fmt: skip
+        end = None if args.duration is None else time.monotonic() + args.duration
+        try:
+            while end is None or time.monotonic() < end:
+                time.sleep(args.status_every if end is None else max(0.0, min(args.status_every,
+                                                                              end - time.monotonic())))
+                p, fins, st = emu.pose(), emu.fins, emu.decoder.stats
+                print(f"t = {emu.clock.now():7.1f} s  X = {p.x:.3f} m  Y = {p.y:.3f} m  "
+                      f"psi = {math.degrees(p.psi):7.2f} deg  fins "
+                      f"{math.degrees(fins.right.gammaA):4.1f}/{math.degrees(fins.left.gammaA):4.1f} deg  "
+                      f"frames {st.frames}  crc errors {st.crc_errors}  rejected {emu.rejected}",
+                      flush=True)  # fmt: skip
+        except KeyboardInterrupt:
+            pass
+    print("emulator closed")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fishlab`` command."""
     parser = argparse.ArgumentParser(prog="fishlab", description=__doc__)
@@ -71,6 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zeta", type=float, default=3.0, help="power-to-recovery ratio (both fins)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds")
     p.set_defaults(func=_simulate)
+
+    p = sub.add_parser("emulate", help="a virtual robot behind a pseudo-terminal (prints the port)")
+    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    p.add_argument("--x", type=float, default=1.15, help="initial X in the tank (m)")
+    p.add_argument("--y", type=float, default=0.6, help="initial Y in the tank (m)")
+    p.add_argument("--psi-deg", type=float, default=0.0, help="initial heading (deg)")
+    p.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until Ctrl-C)")
+    p.add_argument("--status-every", type=float, default=1.0, help="seconds between status lines")
+    p.set_defaults(func=_emulate)
+
+    p = sub.add_parser("live", help="live tracking session (real robot with --port, else the emulator)")
+    p.add_argument("--port", default=None, help="robot's serial port / pyserial URL (default: emulator)")
+    p.add_argument("--controller", choices=("backstepping", "pid"), default="backstepping")
+    p.add_argument("--duration", type=float, default=60.0, help="session length (s)")
+    p.add_argument("--speed", type=float, default=1.0, help="emulator only: clock speed-up over real time")
+    p.add_argument("--fast", action="store_true", help="emulator only: simulated clock, as fast as possible")
+    p.add_argument("--log-root", default=None, help="folder of session logs (default: data/sessions)")
+    p.set_defaults(func=_live)
     return parser
 
 

@@ -147,7 +147,9 @@ class SessionResult:
     def position_error(self) -> np.ndarray:
         """Distance in m between the estimated position and the reference at every frame."""
         a = self.arrays()
-        return np.hypot(a["estimate"][:, 0] - a["reference"][:, 0], a["estimate"][:, 1] - a["reference"][:, 1])
+        return np.hypot(
+            a["estimate"][:, 0] - a["reference"][:, 0], a["estimate"][:, 1] - a["reference"][:, 1]
+        )
 
 
 def _wrap(angle: float) -> float:
@@ -166,9 +168,10 @@ class Session:
         Serial port / pyserial URL of the robot's XBee. None: the real robot only when
         ``FISHLAB_HARDWARE=1`` (then ``FISHLAB_PORT``, default ``/dev/ttyUSB0``), else the
         built-in emulator.
-    camera : Camera, optional
-        Anything with ``read() -> frame | None`` (e.g. ``fishlab.camera.VideoCamera(0)``). Default:
-        the emulator's rendered camera, or camera 0 with hardware.
+    camera : Camera or callable, optional
+        Anything with ``read() -> frame | None`` (e.g. ``fishlab.camera.VideoCamera(0)``), or, with
+        the emulator, a factory ``camera(emulator) -> Camera`` (e.g. to hide the markers for a
+        while). Default: the emulator's rendered camera, or camera 0 with hardware.
     robot : RobotParams, optional
     scaling : Scaling or None or "default"
         For the backstepping controller; "default" is the identified scaling.
@@ -188,12 +191,27 @@ class Session:
         Update a live figure (tank view and errors) in the notebook every control step.
     emulator_options : dict, optional
         Extra keyword arguments for :class:`~fishlab.emulator.RobotEmulator` (e.g. ``camera_options``).
+    speed : float
+        With the emulator in real time: run the shared clock this many times faster than the wall.
     """
 
-    def __init__(self, controller="backstepping", reference=None, port: str | None = None, camera=None,
-                 robot: RobotParams | None = None, scaling="default", clock=None, realtime: bool | None = None,
-                 initial_state=None, log_root=None, config: LiveConfig | None = None, display: bool = False,
-                 emulator_options: dict | None = None):  # fmt: skip
+    def __init__(
+        self,
+        controller="backstepping",
+        reference=None,
+        port: str | None = None,
+        camera=None,
+        robot: RobotParams | None = None,
+        scaling="default",
+        clock=None,
+        realtime: bool | None = None,
+        initial_state=None,
+        log_root=None,
+        config: LiveConfig | None = None,
+        display: bool = False,
+        emulator_options: dict | None = None,
+        speed: float = 1.0,
+    ):
         from fishlab.reference import paper_reference
 
         self.robot = robot if robot is not None else RobotParams.paper()
@@ -205,6 +223,11 @@ class Session:
             port = os.environ.get("FISHLAB_PORT", "/dev/ttyUSB0")
         self.hardware = port is not None
         self.realtime = self.hardware if realtime is None else bool(realtime)
+        if not (isinstance(speed, int | float) and math.isfinite(speed) and speed > 0):
+            raise ValueError(f"Session: speed = {speed!r} must be > 0")
+        if self.hardware and speed != 1.0:
+            raise ValueError("Session: speed != 1 needs the emulator (the real robot runs in real time)")
+        self.speed = float(speed)
         self.controller = self._make_controller(controller, scaling)
         self.emulator = None
         self._emulator_options = dict(emulator_options or {})
@@ -233,7 +256,10 @@ class Session:
         raise ValueError(f"controller must be 'backstepping', 'pid' or a Controller, got {controller!r}")
 
     def _open(self):
-        """Start the emulator (if no hardware), open the link and the camera; returns (clock, camera, link)."""
+        """Start the emulator (without hardware), open the link and the camera.
+
+        Returns ``(clock, camera, link)``.
+        """
         from fishlab.emulator import RealClock, RobotEmulator, SimClock
         from fishlab.link import RobotLink
 
@@ -248,7 +274,7 @@ class Session:
             link = RobotLink(self._port, robot=self.robot)
             return clock, camera, link
         if clock is None:
-            clock = RealClock() if self.realtime else SimClock()
+            clock = RealClock(self.speed) if self.realtime else SimClock()
         state0 = self._initial_state
         if state0 is None:
             ref0 = self.reference.sample(0.0)
@@ -256,7 +282,11 @@ class Session:
         self.emulator = RobotEmulator(robot=self.robot, clock=clock, state0=state0, **self._emulator_options)
         if self.realtime:
             self.emulator.start()
-        camera = self._camera if self._camera is not None else self.emulator.camera
+        camera = self._camera
+        if camera is None:
+            camera = self.emulator.camera
+        elif not hasattr(camera, "read"):  # a factory: camera(emulator) -> Camera (tests, occlusions)
+            camera = camera(self.emulator)
         link = RobotLink(self.emulator.port, robot=self.robot)
         return clock, camera, link
 
@@ -271,9 +301,13 @@ class Session:
             "controller": type(self.controller).__name__,
             "robot": {k: v for k, v in asdict(self.robot).items()},
             "live": {k: v for k, v in asdict(self.config).items()},
-            "calibration": {"homography": np.asarray(cal.homography).tolist(),
-                            "tank_size": list(cal.tank_size)},  # fmt: skip
+            "calibration": {
+                "homography": np.asarray(cal.homography).tolist(),
+                "tank_size": list(cal.tank_size),
+            },
             "reference": repr(self.reference)[:500],
+            "started_unix": time.time(),
+            "speed": self.speed,
         }
         gains = getattr(self.controller, "gains", None)
         if gains is not None:
@@ -316,7 +350,7 @@ class Session:
         observer = PoseObserver()
         self.controller.reset()
         session_log = None
-        plot = _LivePlot(self.reference, tank) if self.display else None
+        plot = _LivePlot(self.reference, tracker.calibration.tank_size) if self.display else None
         try:
             if log:
                 stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S%fZ")
@@ -335,6 +369,8 @@ class Session:
             if session_log is not None:
                 session_log.close()
             if self.emulator is not None:
+                if not self.realtime:
+                    self.emulator.poll()  # let the emulated robot receive the stop frame
                 self.emulator.close()
         return result
 
@@ -438,7 +474,9 @@ class Session:
         """Run in a background thread (the notebook stays responsive; see :meth:`stop_button`)."""
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("Session.start: already running")
-        self._thread = threading.Thread(target=self.run, args=(duration,), name="fishlab-session", daemon=True)
+        self._thread = threading.Thread(
+            target=self.run, args=(duration,), name="fishlab-session", daemon=True
+        )
         self._thread.start()
         return self
 
@@ -476,8 +514,14 @@ class _LivePlot:
 
         from fishlab.plotting import FIGSIZE, plot_reference
 
-        self.fig, (self.ax_tank, self.ax_err) = plt.subplots(1, 2, figsize=FIGSIZE["double"], layout="constrained")
-        times = np.linspace(0.0, reference.duration, 600) if hasattr(reference, "duration") else np.linspace(0, 240, 600)
+        self.fig, (self.ax_tank, self.ax_err) = plt.subplots(
+            1, 2, figsize=FIGSIZE["double"], layout="constrained"
+        )
+        times = (
+            np.linspace(0.0, reference.duration, 600)
+            if hasattr(reference, "duration")
+            else np.linspace(0, 240, 600)
+        )
         pose = reference.pose(times)
         plot_reference(self.ax_tank, pose[:, 0], pose[:, 1])
         L, W = tank_size
