@@ -115,7 +115,8 @@ def test_stopping_distance_grows_with_speed(robot):
 class BadController:
     """Asks for an amplitude far beyond the fins' range."""
 
-    solve_times: list = []
+    def __init__(self):
+        self.solve_times = []
 
     def reset(self):
         pass
