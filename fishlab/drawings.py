@@ -268,5 +268,5 @@ def plot_plant_sweep(axes, x, plant, averaged, exact, xlabel: str):
         ax.axhline(0.0, color="0.6", lw=0.6)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(names[j])
-    axes[0].legend()
+    axes[0].legend(loc="lower left")
     return axes
