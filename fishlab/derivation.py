@@ -239,12 +239,13 @@ def truncate_trig(expr, sin_order: int = 3, cos_order: int = 2):
     return expr.subs({sp.sin(g): sin_poly, sp.cos(g): cos_poly})
 
 
-def stroke_integrands(expr, truncate: bool):
+def stroke_integrands(expr, truncate: bool, orders: tuple[int, int] = (3, 2)):
     """The per-stroke integrands of the cycle average of ``expr(g, gd, gdd)``.
 
     Returns ``{stroke: integrand(phi)}`` such that the average over one beat is
     ``(1/T_p) * sum_s int_0^pi integrand_s dphi`` (the ``dt = dphi / omega_s`` is included).
-    ``Abs(gd)`` is resolved with the stroke's sign of ``gdot``.
+    ``Abs(gd)`` is resolved with the stroke's sign of ``gdot``; ``truncate`` expands ``sin`` and
+    ``cos`` to ``orders = (sin_order, cos_order)`` first.
     """
     s = SYM
     out = {}
@@ -252,7 +253,7 @@ def stroke_integrands(expr, truncate: bool):
         k = stroke_kinematics(stroke)
         e = expr.subs(sp.Abs(s.gd), k.sign * s.gd)
         if truncate:
-            e = truncate_trig(e)
+            e = truncate_trig(e, *orders)
         e = e.subs({s.gdd: k.gddot, s.gd: k.gdot}).subs(s.g, k.gamma)
         out[stroke] = e / k.omega
     return out
@@ -308,7 +309,7 @@ def integrate_trig_polynomial(expr):
     return sp.expand(total)
 
 
-def cycle_average(expr, truncate: bool = False):
+def cycle_average(expr, truncate: bool = False, orders: tuple[int, int] = (3, 2)):
     """Cycle average over one beat of eq. (9) of ``expr(g, gd, gdd, |gd|)``.
 
     ``truncate=True``: ``sin(g)``, ``cos(g)`` expanded to 3rd and 2nd order first (the paper's
@@ -317,7 +318,7 @@ def cycle_average(expr, truncate: bool = False):
     """
     s = SYM
     total = 0
-    for integrand in stroke_integrands(expr, truncate).values():
+    for integrand in stroke_integrands(expr, truncate, orders).values():
         if truncate:
             total += integrate_trig_polynomial(integrand)
         else:
