@@ -267,9 +267,19 @@ class RobotEmulator:
             return self._seg_pair
 
     # --- serial side --------------------------------------------------------------------
-    def poll(self) -> list[Command]:
+    def poll(self, timeout: float = 0.0) -> list[Command]:
         """Read what the host has sent, apply it at ``clock.now()``; returns the accepted
-        commands (including stops)."""
+        commands (including stops).
+
+        Bytes written to the pseudo-terminal reach this side asynchronously (a fraction of a
+        millisecond later); ``timeout`` (wall seconds) waits that long for the first bytes when
+        none are there yet, e.g. to receive a stop frame just written before closing.
+        """
+        if timeout > 0 and not self._closed:
+            try:
+                select.select([self._master], [], [], timeout)
+            except (OSError, ValueError):
+                pass
         with self._lock:
             if self._closed:
                 return []
