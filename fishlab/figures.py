@@ -73,6 +73,11 @@ def plot_tank_trial(ax, trial: Trial, arrow_every: float = 20.0, arrow_length: f
     ax.quiver(trial.state[idx, 0], trial.state[idx, 1], L * np.cos(psi), L * np.sin(psi), angles="xy",
               scale_units="xy", scale=1, color=COLORS[role], width=0.004, alpha=0.8,
               label="actual heading")  # fmt: skip
+    X, Y = trial.state[:, 0], trial.state[:, 1]
+    cfg = experiment_config() if config is None else config
+    pad = 0.05  # show the whole path even where it leaves the tank (the simulation has no walls)
+    ax.set_xlim(min(-pad, X.min() - pad), max(cfg.tank_length + pad, X.max() + pad))
+    ax.set_ylim(min(-pad, Y.min() - pad), max(cfg.tank_width + pad, Y.max() + pad))
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
 

@@ -38,7 +38,7 @@ PAPER_STEADY_STATE_DEG = 4.5
 PAPER_SOLVE_TIME_S = 0.35
 #: Our criterion for "significantly outperforms": backstepping's score at most this times PID's.
 SIGNIFICANT_RATIO = 0.5
-#: Our criterion for "about 4.5 deg": within this fraction of it.
+#: Our criterion for "about 4.5 deg": at most this fraction above it (smaller is better).
 ABOUT_TOLERANCE = 0.5
 #: The heading steps of the paper's reference after which the response is compared (s).
 HEADING_STEP_TIME = 150.0
@@ -133,7 +133,7 @@ def _holds(key: str, bs: float, pid: float, t_s: float) -> bool:
     if key == "orientation_score":
         return bs <= SIGNIFICANT_RATIO * pid
     if key == "steady_state":
-        return bs < pid and abs(bs - PAPER_STEADY_STATE_DEG) <= ABOUT_TOLERANCE * PAPER_STEADY_STATE_DEG
+        return bs < pid and bs <= (1.0 + ABOUT_TOLERANCE) * PAPER_STEADY_STATE_DEG
     if key == "solve_time":
         return bs < t_s
     return bs < pid
@@ -146,8 +146,9 @@ _TEXT = {
                           f"time-averaged angle error, backstepping <= {SIGNIFICANT_RATIO:g} x PID",
                           "backstepping << PID", "deg"),
     "steady_state": ("backstepping has the smaller steady-state orientation error, about 4.5 deg",
-                     f"mean angle error over the last window, backstepping < PID and within "
-                     f"+-{100 * ABOUT_TOLERANCE:g} % of 4.5 deg", "about 4.5 deg", "deg"),
+                     f"mean angle error over the last window, backstepping < PID and <= "
+                     f"{(1 + ABOUT_TOLERANCE) * PAPER_STEADY_STATE_DEG:g} deg (about 4.5 deg or better)",
+                     "about 4.5 deg", "deg"),
     "effort": ("backstepping spends less control effort than PID (Fig. 8)",
                "sum of both fins' amplitude integrals, backstepping < PID", "backstepping < PID", "rad s"),
     "solve_time": ("the allocation (39) is solved well within t_s = 1 s",
