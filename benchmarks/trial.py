@@ -7,19 +7,29 @@ paper's 240 s reference on the fin-resolved plant (fast allocation for backstepp
 model and observer in the loop). Prints the median wall time beside the target, and where it
 goes: the plant alone, the observer updates, and the controller steps (median step x steps).
 Timings on the shared 2-core machine are pessimistic.
+
+BLAS threads: the controllers' small matrix functions (e.g. ``scipy.linalg.expm`` of the 6x6
+auxiliary system) run ~100x slower with multithreaded OpenBLAS on a loaded 2-core machine, so
+this script pins ``OPENBLAS_NUM_THREADS=1`` (and OMP) before NumPy loads unless they are set;
+run ``OPENBLAS_NUM_THREADS=2 python benchmarks/trial.py`` to see the difference.
 """
 
 from __future__ import annotations
 
-import argparse
-import time
+import os
 
-import numpy as np
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from fishlab.model import BeatPair, simulate_plant
-from fishlab.observer import CameraModel, PoseObserver
-from fishlab.params import RobotParams
-from fishlab.sim import run_trial
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from fishlab.model import BeatPair, simulate_plant  # noqa: E402
+from fishlab.observer import CameraModel, PoseObserver  # noqa: E402
+from fishlab.params import RobotParams  # noqa: E402
+from fishlab.sim import run_trial  # noqa: E402
 
 TARGET_S = 2.0  # s per 240 s trial (issue 5)
 
@@ -57,7 +67,8 @@ def main() -> None:
         flag = "ok" if med <= TARGET_S else "SLOWER"
         print(f"{name:<14}{med:>10.2f}{TARGET_S:>12.1f}{parts['plant']:>8.2f}{parts['observer']:>10.2f}"
               f"{parts['controller']:>9.2f}{1e3 * np.median(last.solve_times):>15.2f}  {flag}")  # fmt: skip
-    print("parts are seconds per trial; 'control' is the sum of the controller's step times")
+    print("parts are seconds per trial; 'control' is the sum of the controller's step times; "
+          f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
 
 
 if __name__ == "__main__":
