@@ -212,3 +212,28 @@ def test_bad_constructor_arguments():
         SimClock().advance(-1)
     c = Command(seq=0)
     assert c.amp_right == 0.0
+
+
+def test_fishlab_emulate_prints_a_port_that_works():
+    """``fishlab emulate`` (real time, ~3 s): the printed port accepts a RobotLink and the
+    status lines count the frame received."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fishlab.cli", "emulate", "--duration", "2.5", "--status-every", "0.5"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("robot emulator on /dev/")
+        port = first.split()[-1]
+        with RobotLink(port) as link:
+            link.send_fins(math.radians(30), math.radians(30), 3.0)
+            out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    assert "frames 1" in out and "emulator closed" in out
