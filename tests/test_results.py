@@ -1,0 +1,109 @@
+"""Claims of section IV-B, result tables and the Fig. 4-8 helpers, on short test-controller runs."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fishlab import figures, results
+from fishlab.control.common import FinCommand
+from fishlab.model import BeatPair, simulate_averaged
+from fishlab.params import FinBeat, RobotParams
+from fishlab.sim import compare, run_trial
+
+
+class Const:
+    def __init__(self, amplitude_deg, zeta=3.5):
+        a = math.radians(amplitude_deg)
+        self.command = FinCommand(a, a, zeta)
+
+    def reset(self):
+        pass
+
+    def step(self, t, measured_state, reference):
+        return self.command
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    return compare({"backstepping": Const(5.0), "pid": Const(30.0)}, trials=2, duration=6.0, progress=False)
+
+
+def test_claims_are_evaluated_with_reasons(experiment):
+    claims = results.paper_claims(experiment, design=experiment)
+    assert list(claims) == ["position_score", "orientation_score", "steady_state", "effort", "solve_time",
+                            "heading_steps"]  # fmt: skip
+    s = experiment.summary()
+    effort = claims["effort"]
+    assert effort.backstepping == s["backstepping"]["effort"] < effort.pid == s["pid"]["effort"]
+    assert effort.holds and effort.status == "reproduced" and effort.reason == ""
+    assert claims["solve_time"].holds  # a constant command is far faster than t_s
+    heading = claims["heading_steps"]  # 6 s trials never reach the t = 150 s heading step
+    assert not heading.holds and "shorter than 150 s" in heading.reason
+    for c in claims.values():
+        assert c.holds or c.reason
+        assert c.status in ("reproduced", "NOT reproduced")
+
+
+def test_claim_criteria():
+    assert results._holds("position_score", 0.1, 0.2, 1.0)
+    assert not results._holds("position_score", 0.3, 0.2, 1.0)
+    assert results._holds("orientation_score", 10.0, 20.0, 1.0)
+    assert not results._holds("orientation_score", 11.0, 20.0, 1.0)  # not "significantly" better
+    assert results._holds("steady_state", 4.0, 10.0, 1.0)
+    assert results._holds("steady_state", 1.0, 10.0, 1.0)  # better than 4.5 deg also counts
+    assert not results._holds("steady_state", 8.0, 10.0, 1.0)
+    assert not results._holds("steady_state", 4.0, 3.0, 1.0)
+    assert results._holds("solve_time", 0.35, 0.0, 1.0) and not results._holds("solve_time", 1.2, 0.0, 1.0)
+    assert not results._holds("effort", float("nan"), 1.0, 1.0)
+
+
+def test_tables(experiment):
+    claims = results.paper_claims(experiment)
+    text = results.claims_markdown(claims, {"test": experiment}, notes="note")
+    assert "| claim (paper) |" in text and "note" in text
+    assert text.count("NOT reproduced") == sum(not c.holds for c in claims.values())
+    pair = {"a": Const(10.0), "b": Const(20.0)}
+    rows = results.run_cases({"short": {"duration": 3.0}}, trials=1, progress=False, controllers=pair)
+    assert [r["controller"] for r in rows] == ["a", "b"]
+    assert rows[0]["effort"] < rows[1]["effort"]
+    md = results.robustness_markdown(rows, "T")
+    assert md.startswith("### T") and md.count("| short |") == 2
+
+
+def test_trial_diagnostics():
+    tr = run_trial(Const(40.0), duration=4.0, initial_state=[-0.5, 0.6, 0.0, 0, 0, 0])
+    d = results.trial_diagnostics(tr)
+    assert d["saturated"] == 1.0
+    assert d["outside_tank"] > 0.5  # starts half a metre outside the enclosed area
+    assert d["max_position_error_m"] >= d["final_position_error_m"] > 0
+
+
+def test_averaged_plant_model_is_the_averaged_model():
+    r = RobotParams.paper()
+    x0 = np.array([1.0, 0.6, 0.3, 0.0, 0.0, 0.0])
+    c = Const(20.0)
+    tr = run_trial(c, duration=5.0, initial_state=x0, measurement="exact", plant_model="averaged",
+                   scaling="unit")  # fmt: skip
+    still = FinBeat(r.gamma0, 0.0, 0.5, 1.0)
+    traj = simulate_averaged(r, [BeatPair(still, still)] + [c.command.beats(r)] * 5, x0)
+    np.testing.assert_allclose(tr.state, traj.at(tr.t), atol=1e-12)
+    with pytest.raises(ValueError, match="plant_model"):
+        run_trial(c, duration=1.0, plant_model="cfd")
+
+
+def test_figures_build(experiment):
+    import matplotlib.pyplot as plt
+
+    fig, axes = figures.fig4_trajectories({k: v[0] for k, v in experiment.trials.items()})
+    assert len(axes) == 2 and len(axes[0].lines) >= 3
+    makers = (figures.fig5_position_error, figures.fig6_angle_error, figures.fig7_scores, figures.fig8_effort)
+    for make in makers:
+        fig, _ = make(experiment)
+        plt.close(fig)
+    rows = [{"case": "x", "controller": "pid", "orientation_error_deg": 3.0}]
+    fig, ax = figures.robustness_figure(rows, "orientation_error_deg")
+    assert len(ax.patches) == 1
+    plt.close("all")
+    with pytest.raises(ValueError):
+        figures.fig4_trajectories({})
