@@ -149,10 +149,13 @@ class CameraModel:
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ParameterError(f"{self.source}: [camera] {name} = {value!r} must be > 0")
         if not (math.isfinite(self.marker_noise_px) and self.marker_noise_px >= 0):
-            raise ParameterError(f"{self.source}: [camera] marker_noise_px = {self.marker_noise_px!r} must be >= 0")
+            raise ParameterError(
+                f"{self.source}: [camera] marker_noise_px = {self.marker_noise_px!r} must be >= 0"
+            )
         if not 0.0 <= self.dropout_probability < 1.0:
             raise ParameterError(
-                f"{self.source}: [camera] dropout_probability = {self.dropout_probability!r} must be in [0, 1)"
+                f"{self.source}: [camera] dropout_probability = {self.dropout_probability!r} "
+                "must be in [0, 1)"
             )
 
     @classmethod
@@ -317,7 +320,9 @@ class PoseObserver:
     for a frame without markers. Outputs are always finite.
     """
 
-    def __init__(self, epsilon: float | None = None, extended: bool = False, params: ObserverParams | None = None):
+    def __init__(
+        self, epsilon: float | None = None, extended: bool = False, params: ObserverParams | None = None
+    ):
         self.params = ObserverParams.default() if params is None else params
         if epsilon is None:
             epsilon = self.params.epsilon_extended if extended else self.params.epsilon
@@ -488,7 +493,9 @@ def estimate_states(
     times = np.asarray(times, dtype=float)
     poses = np.asarray(poses, dtype=float)
     if times.ndim != 1 or poses.shape != (len(times), 3):
-        raise ValueError(f"estimate_states: need times (n,) and poses (n, 3), got {times.shape}, {poses.shape}")
+        raise ValueError(
+            f"estimate_states: need times (n,) and poses (n, 3), got {times.shape}, {poses.shape}"
+        )
     if len(times) < 2 or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
         raise ValueError("estimate_states: times must be finite, strictly increasing, at least 2 samples")
     if np.any(np.isnan(poses[0])):

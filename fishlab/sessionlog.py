@@ -73,7 +73,7 @@ def _format(value) -> str:
         return "nan"
     if not math.isfinite(v):
         raise ValueError(f"session log values must be finite or NaN, got {value!r}")
-    return repr(v)
+    return format(v, ".10g")  # 10 significant digits: 0.1 um at 10 m, 1 us at 1e4 s
 
 
 class SessionLog:
