@@ -4,8 +4,12 @@ Both implement :class:`fishlab.control.common.Controller`:
 ``step(t, measured_state, reference) -> FinCommand``.
 """
 
+from fishlab.control.allocation import Allocation, allocate
 from fishlab.control.backstepping import Backstepping, BacksteppingGains
 from fishlab.control.common import Controller, FinCommand
 from fishlab.control.pid import PID, PIDGains
 
-__all__ = ["Backstepping", "BacksteppingGains", "Controller", "FinCommand", "PID", "PIDGains"]
+__all__ = [
+    "Allocation", "allocate",
+    "Backstepping", "BacksteppingGains", "Controller", "FinCommand", "PID", "PIDGains",
+]  # fmt: skip
