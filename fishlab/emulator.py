@@ -7,7 +7,7 @@ microcontroller (section IV-A):
 
 * it decodes the byte stream with the same :class:`~fishlab.link.FrameDecoder` (any chunking,
   garbage, corrupted frames), and rejects commands beyond its servo limits
-  (:func:`~fishlab.link.check_robot_limits` with its own :class:`~fishlab.params.RobotParams`);
+  (:func:`~fishlab.link.accept_on_robot` with its own :class:`~fishlab.params.RobotParams`);
   frames with non-finite values cannot exist on the wire and out-of-range ones are dropped, so
   nothing invalid ever reaches its "servos" (:attr:`RobotEmulator.servo_log`);
 * a valid fin command takes effect on receipt: the fin beat (eq. 9) restarts at phase 0 with
@@ -41,7 +41,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fishlab.link import Command, FrameDecoder, check_robot_limits
+from fishlab.link import Command, FrameDecoder, accept_on_robot
 from fishlab.model import BeatPair, Trajectory, simulate_plant
 from fishlab.params import FinBeat, RobotParams
 from fishlab.vision import Pose
@@ -238,7 +238,7 @@ class RobotEmulator:
             self._last_valid = None
             return
         try:
-            check_robot_limits(cmd, self.robot)
+            cmd = accept_on_robot(cmd, self.robot)
             pair = BeatPair(FinBeat(cmd.bias, cmd.amp_right, cmd.period, cmd.zeta),
                             FinBeat(cmd.bias, cmd.amp_left, cmd.period, cmd.zeta))  # fmt: skip
         except ValueError:

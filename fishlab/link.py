@@ -69,6 +69,7 @@ __all__ = [
     "ZETA_UNIT",
     "BIAS_UNIT",
     "PERIOD_UNIT",
+    "accept_on_robot",
     "check_robot_limits",
     "crc16_ccitt_false",
     "Command",
@@ -199,6 +200,39 @@ def check_robot_limits(cmd: Command, robot: RobotParams) -> None:
         robot.check_beat(beat, f"Command.{name}")
 
 
+def accept_on_robot(cmd: Command, robot: RobotParams) -> Command:
+    """The command a robot with ``robot``'s limits runs for a received ``cmd`` (robot side).
+
+    The wire rounds each field to half a fixed-point unit, so a host command exactly at a limit
+    (``zeta_min = 1/3.5`` becomes 0.2857) may arrive a hair outside it: values beyond a limit by
+    at most that rounding are set to the limit. Anything further out raises ``ValueError``
+    (:func:`check_robot_limits`); the caller drops the command.
+    """
+    if cmd.stop:
+        return cmd
+    tol_amp = AMPLITUDE_UNIT / 2 + 1e-12
+    tol_zeta = ZETA_UNIT / 2 + 1e-12
+    tol_servo = (AMPLITUDE_UNIT + BIAS_UNIT) / 2 + 1e-12
+
+    def amp(a: float) -> float:
+        if robot.amplitude_max < a <= robot.amplitude_max + tol_amp:
+            a = robot.amplitude_max
+        over = max(cmd.bias + a - robot.servo_max, robot.servo_min - (cmd.bias - a))
+        if 0 < over <= tol_servo:
+            a = max(0.0, a - over)
+        return a
+
+    zeta = cmd.zeta
+    if robot.zeta_min - tol_zeta <= zeta < robot.zeta_min:
+        zeta = robot.zeta_min
+    elif robot.zeta_max < zeta <= robot.zeta_max + tol_zeta:
+        zeta = robot.zeta_max
+    out = Command(seq=cmd.seq, amp_right=amp(cmd.amp_right), amp_left=amp(cmd.amp_left), zeta=zeta,
+                  bias=cmd.bias, period=cmd.period)  # fmt: skip
+    check_robot_limits(out, robot)
+    return out
+
+
 def _payload(cmd: Command) -> bytes:
     if cmd.stop:
         return b""
@@ -250,6 +284,12 @@ def encode_command(cmd: Command, robot: RobotParams | None = None) -> bytes:
         check_robot_limits(cmd, robot)
     mtype = TYPE_STOP if cmd.stop else TYPE_COMMAND
     payload = _payload(cmd)
+    try:  # what the receiver will decode must pass its checks too (rounding at a bound)
+        received = _decode_payload(cmd.seq, mtype, payload)
+        if robot is not None:
+            accept_on_robot(received, robot)
+    except ValueError as exc:
+        raise ValueError(f"{cmd!r} leaves the allowed range once rounded to the wire units: {exc}") from None
     body = bytes((len(payload), VERSION, mtype)) + cmd.seq.to_bytes(2, "big") + payload
     return bytes((START,)) + body + crc16_ccitt_false(body).to_bytes(2, "big")
 

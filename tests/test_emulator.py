@@ -237,3 +237,18 @@ def test_fishlab_emulate_prints_a_port_that_works():
             proc.wait()
     assert proc.returncode == 0
     assert "frames 1" in out and "emulator closed" in out
+
+
+def test_commands_exactly_at_the_limits_survive_the_wire_rounding(sim, robot):
+    """zeta_min = 1/3.5 travels as 0.2857 (< zeta_min): the robot side accepts it as zeta_min."""
+    clock, emu, link = sim
+    cases = ((robot.amplitude_max, robot.zeta_min), (robot.amplitude_max, robot.zeta_max), (0.0, 1.0))
+    for amp, zeta in cases:
+        link.send_fins(amp, amp, zeta)
+        assert len(_poll_until(emu, 1)) == 1
+        ev = emu.servo_log[-1]
+        assert ev.reason == "command" and ev.pair.right.zeta == zeta
+        assert abs(ev.pair.left.gammaA - amp) <= 0.5e-4
+        clock.advance(0.5)
+    assert emu.rejected == 0
+    _servo_events_are_safe(emu)

@@ -283,3 +283,19 @@ def test_unreachable_port_is_a_clear_link_error():
     srv.close()
     with pytest.raises(LinkError, match="cannot open"):
         RobotLink(f"socket://127.0.0.1:{free}")
+
+
+def test_robot_side_accepts_only_the_wire_rounding_beyond_a_limit(robot):
+    from fishlab.link import accept_on_robot
+
+    near = Command(seq=0, amp_right=robot.amplitude_max + 0.4e-4, amp_left=0.1, zeta=robot.zeta_min - 0.4e-4)
+    got = accept_on_robot(near, robot)
+    assert got.amp_right == robot.amplitude_max and got.zeta == robot.zeta_min and got.amp_left == 0.1
+    far_out = (Command(seq=0, amp_right=robot.amplitude_max + 2e-4),
+               Command(seq=0, zeta=robot.zeta_max + 2e-4))  # fmt: skip
+    for far in far_out:
+        with pytest.raises(ValueError):
+            accept_on_robot(far, robot)
+    edge = Command(seq=0, amp_right=math.pi / 2, bias=math.pi / 2)  # 15708e-4 > pi/2 on the wire
+    with pytest.raises(ValueError, match="rounded"):
+        encode_command(edge)
