@@ -352,3 +352,39 @@ def test_saturated_closed_loop_v2_still_decreases(robot):
     assert np.max(np.abs(res.aux)) > 1e-2
     # dV2/dt = (35) <= 0 holds whatever u is (continuous time); RK4 error only
     assert np.all(np.diff(res.V2) <= 1e-9 * res.V2[0])
+
+
+def test_helpers_unrealised_intervals_v2_increase():
+    from fishlab.control.backstepping import ClosedLoopResult, mask_intervals, unrealised, v2_increase
+
+    v = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, 0.0, 0.0]])
+    u = np.zeros_like(v)
+    np.testing.assert_array_equal(unrealised(v, u, [1.0, 1.0, 1.0]), [False, True, True, False])
+    np.testing.assert_array_equal(unrealised(v, u, [1.0, 3.0, 1.0]), [False, True, False, False])
+    with pytest.raises(ValueError):
+        unrealised(v, u[:2], [1, 1, 1])
+    t = np.arange(6.0)
+    assert mask_intervals(t, [True, True, False, True, False, True]) == [(0, 1), (3, 3), (5, 5)]
+    assert mask_intervals(t, [False] * 6) == []
+    z = np.zeros((4, 3))
+    res = ClosedLoopResult(t=np.arange(4.0), x=np.zeros((4, 6)), aux=np.zeros((4, 6)), error=z, modified=z,
+                           Z=z, v=z, u=z, V2=np.array([3.0, 2.0, 2.5, 1.0]))  # fmt: skip
+    assert v2_increase(res) == pytest.approx(0.5)
+    assert v2_increase(res, switch_times=[2.0]) == pytest.approx(-1.0)
+
+
+def test_compact_missing_terms():
+    import sympy as sp
+
+    from fishlab.control.derivation import compact_missing_terms, derive
+
+    d = derive()
+    s = d.sym
+    c1, c2 = compact_missing_terms(d)
+    free = {str(a) for a in c1.free_symbols}
+    expected = {"K1", "K_Xe", r"\bar{Z}_1", r"\dot{\bar{X}}_e", "lambda_1", "lambda_2", "zeta_1", "zeta_2"}
+    assert free == expected
+    z1, z2, l1, l2 = s["zeta_1"], s["zeta_2"], s["lambda_1"], s["lambda_2"]
+    Zb, dXb = sp.symbols(r"\bar{Z}_1 \dot{\bar{X}}_e")
+    assert sp.expand(c1 - (-z1 * (-z1 * l1 + l2) - z2 * l2 - s["K_Xe"] * dXb - s["K1"] * Zb)) == 0
+    assert {str(a) for a in c2.free_symbols} >= {"K2", "K_Ye", "zeta_3", "zeta_4"}

@@ -46,6 +46,7 @@ __all__ = [
     "GainCondition",
     "auxiliary_rhs",
     "box_saturation",
+    "mask_intervals",
     "propagate_auxiliary",
     "simulate_closed_loop",
     "tracking_error",
@@ -594,3 +595,15 @@ def v2_increase(result: ClosedLoopResult, switch_times=(), window: float = 0.1) 
     near = np.any((t[:, None] - sw[None, :] >= -1e-9) & (t[:, None] - sw[None, :] <= window), axis=1)
     d = np.diff(result.V2)[~near]
     return float(d.max()) if d.size else 0.0
+
+
+def mask_intervals(t, mask) -> list[tuple[float, float]]:
+    """Maximal runs of ``True`` in ``mask`` as ``[(t_first, t_last), ...]`` (s), for reporting
+    when the requested inputs left the attainable set."""
+    t = np.asarray(t, dtype=float)
+    m = np.asarray(mask, dtype=bool)
+    if t.shape != m.shape or t.ndim != 1:
+        raise ValueError("mask_intervals: t and mask must be 1-D arrays of equal length")
+    edges = np.diff(np.concatenate([[0], m.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops, strict=True)]

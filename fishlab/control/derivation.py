@@ -18,7 +18,10 @@ from functools import lru_cache
 import numpy as np
 import sympy as sp
 
-__all__ = ["Derivation", "ErrorModel", "error_model", "derive", "total_derivative", "nominal_inputs_function"]
+__all__ = [
+    "Derivation", "ErrorModel", "error_model", "derive", "total_derivative", "nominal_inputs_function",
+    "compact_missing_terms",
+]
 
 
 @dataclass(frozen=True)
@@ -190,3 +193,22 @@ def nominal_inputs_function():
         return np.array(fun(*(float(a) for a in args)), dtype=float)
 
     return nominal
+
+
+def compact_missing_terms(d: Derivation) -> tuple[sp.Expr, sp.Expr]:
+    """``Gamma_1 - (37a)`` and ``Gamma_2 - (37b)`` written with placeholder symbols for
+    ``dXbar_e/dt, Zbar_1`` and ``dYbar_e/dt, Zbar_2`` (for display; exact rewrites, asserted)."""
+    s = d.sym
+    out = []
+    rows = (("X_e", "lambda_1", "K_Xe", "K1"), ("Y_e", "lambda_3", "K_Ye", "K2"))
+    for i, (err, lam, K, Kz) in enumerate(rows):
+        name = err[0]
+        rate, zbar = sp.symbols(rf"\dot{{\bar{{{name}}}}}_e \bar{{Z}}_{i + 1}")
+        missing = sp.expand(d.gamma[i] - d.gamma_printed[i])
+        rate_expr = sp.expand(d.rates[s[err]] - d.rates[s[lam]])
+        compact = sp.expand(missing + s[K] * (rate_expr - rate) + s[Kz] * (d.Z[i] - zbar))
+        back = compact.subs({rate: rate_expr, zbar: d.Z[i]})
+        if sp.expand(back - missing) != 0:
+            raise AssertionError("compact_missing_terms: rewrite is not exact")
+        out.append(compact)
+    return out[0], out[1]

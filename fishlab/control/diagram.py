@@ -115,12 +115,14 @@ def plot_errors(axes, t, errors, label=None, **kwargs):
 
 
 def plot_inputs(axes, t, v, u, attainable, outside=None):
-    """Nominal ``v`` (dashed) and realised ``u`` (solid) inputs, shape (n, 3), against ``t`` (s),
-    with the attainable range of each component shaded; ``outside`` (bool, (n,)) marks the
-    samples whose ``v`` the fins could not realise."""
+    """Nominal ``v`` (dashed) and realised ``u`` (solid) inputs, shape (n, 3), against ``t`` (s);
+    ``outside`` (bool, (n,)) marks the samples whose ``v`` the fins could not realise. The axes
+    are scaled to the signals; the attainable range of each component (from ``attainable``,
+    (m, 3)) is written in the panel."""
     lo, hi = np.min(attainable, axis=0), np.max(attainable, axis=0)
     for k, ax in enumerate(axes):
-        ax.axhspan(lo[k], hi[k], color="0.85", lw=0, label="attainable range" if k == 0 else None)
+        note = f"attainable: [{lo[k]:.3g}, {hi[k]:.3g}]"
+        ax.text(0.01, 0.95, note, transform=ax.transAxes, va="top", fontsize=7)
         ax.plot(t, v[:, k], "--", color=COLORS["backstepping"], label="nominal $v$" if k == 0 else None)
         ax.plot(t, u[:, k], color=COLORS["averaged"], lw=1.0, label="realised $u$" if k == 0 else None)
         if outside is not None and np.any(outside):
@@ -138,9 +140,9 @@ def plot_attainable(axes, attainable, v=None, outside=None):
         ax.plot(attainable[:, i], attainable[:, j], ".", ms=1.5, color="0.6", label="attainable")
         if v is not None:
             inside = np.ones(len(v), bool) if outside is None else ~outside
-            ax.plot(v[inside, i], v[inside, j], ".", ms=3, color=COLORS["backstepping"], label="$v$ realised")
             if outside is not None and np.any(outside):
                 red = COLORS["pid"]
                 ax.plot(v[outside, i], v[outside, j], ".", ms=3, color=red, label="$v$ not realised")
+            ax.plot(v[inside, i], v[inside, j], ".", ms=3, color=COLORS["backstepping"], label="$v$ realised")
         ax.set_xlabel(_INPUT_LABELS[i])
         ax.set_ylabel(_INPUT_LABELS[j])
