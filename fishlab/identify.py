@@ -13,8 +13,8 @@ recorded session logs (:mod:`fishlab.sessionlog`) tomorrow:
    still sit in the water at ``gamma_0`` and load the body (plate drag of the blade-element model
    with ``gdot = 0``, :func:`fishlab.model.fin_load`). That load is ``lambda`` times a known
    function of the velocity, so it is moved to the left-hand side with the current ``lambda``.
-   Ignoring it biases the estimates (about +11 % on C_D and +94 % on C_M with exact states;
-   :func:`coasting_bias_without_fins` reproduces this).
+   Ignoring it biases the estimates even with exact states (C_D by about +8 %, C_M by tens of
+   percent, sign depending on the experiments; :func:`coasting_bias_without_fins`, notebook 03).
 4. **Steady-turning regression** for ``lambda``: averaged over whole fin beats at the periodic
    steady state, eq. (7) reads
    ``mean(M a - N(v)) = B(v) theta_body + lambda mean(H(v, g, gdot)) + mean(I(g, gdot, gddot))``

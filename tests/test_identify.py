@@ -1,0 +1,111 @@
+"""Tests of fishlab.identify: exact recovery with exact states, the stopped-fin bias,
+recovery from camera data, the sample log, segmentation and validation."""
+
+import dataclasses
+import filecmp
+import math
+
+import numpy as np
+import pytest
+
+import fishlab.sessionlog as sessionlog
+from fishlab.identify import (
+    PARAMETERS,
+    IdentificationDesign,
+    coasting_bias_without_fins,
+    experiment_rows,
+    fit_parameters,
+    identify,
+    segment_experiments,
+    simulate_session,
+    write_sample,
+)
+from fishlab.params import ParameterError, RobotParams, data_path
+from fishlab.sessionlog import read_session
+
+ROBOT = RobotParams.paper()
+DESIGN = IdentificationDesign.default()
+TRUE = np.array([getattr(ROBOT, name) for name in PARAMETERS])
+GRID = [
+    (side, DESIGN.amplitude_max, z) for side in ("right", "left") for z in (ROBOT.zeta_min, ROBOT.zeta_max)
+]
+
+
+@pytest.fixture(scope="module")
+def exact_session():
+    return simulate_session(ROBOT, DESIGN, fast=True, grid=GRID, return_truth=True)
+
+
+def test_segmentation_finds_every_experiment(exact_session):
+    _, data, _ = exact_session
+    exps = segment_experiments(data, ROBOT, DESIGN)
+    assert [(e.side, e.zeta) for e in exps] == [(s, z) for s, _, z in GRID]
+    for e in exps:
+        assert e.beats == DESIGN.settle_beats + DESIGN.average(True)
+        n_turn = e.turning.stop - e.turning.start
+        assert n_turn == pytest.approx((DESIGN.average(True) - 1) * 30, abs=1)
+        assert data["t"][e.coast_all.start] == pytest.approx(e.t_stop, abs=1 / 30)
+        assert np.all(data["gamma_AR"][e.coasting] == 0) and np.all(data["gamma_AL"][e.coasting] == 0)
+
+
+def test_exact_states_recover_the_plant_exactly(exact_session):
+    """The regression structure (body terms + stopped-fin load + beat-averaged fin load) is the
+    plant's: with the true states and accelerations it returns Table I."""
+    _, data, truth = exact_session
+    rows, _ = experiment_rows(data, ROBOT, DESIGN, estimates=truth)
+    theta = fit_parameters(rows)
+    assert np.allclose(theta, TRUE, rtol=1e-4)
+    # ignoring the stopped fins' load biases the coasting regression
+    with_fins, without = coasting_bias_without_fins(rows, ROBOT.normal_force_coef)
+    assert np.allclose(with_fins, TRUE[:3], rtol=1e-4)
+    assert without[0] > 1.05 * TRUE[0] and abs(without[2] / TRUE[2] - 1) > 0.3
+    naive = fit_parameters(rows, include_fins=False)
+    assert abs(naive[3] / TRUE[3] - 1) > 0.05
+
+
+def test_recovery_from_camera_data():
+    header, data = simulate_session(ROBOT, DESIGN, fast=True, grid=GRID, rng=np.random.default_rng(7))
+    design = dataclasses.replace(DESIGN, bootstrap_fast=20)
+    res = identify(data, ROBOT, design, fast=True)
+    est = np.array([res.estimate[k] for k in PARAMETERS])
+    tol = np.array([0.05, 0.15, 0.15, 0.05])
+    assert np.all(np.abs(est / TRUE - 1) < tol)
+    for k in PARAMETERS:
+        lo, hi = res.ci[k]
+        assert lo <= hi and np.isfinite(lo) and np.isfinite(hi)
+    assert header["true_parameters"]["drag_coef"] == ROBOT.drag_coef
+    assert "| drag_coef |" in res.table(header["true_parameters"])
+
+
+def test_sample_log_is_reproducible_and_identifiable(tmp_path, monkeypatch):
+    monkeypatch.setattr(sessionlog.os, "fsync", lambda fd: None)  # speed only
+    folder = write_sample(tmp_path / "sample")
+    assert filecmp.cmp(folder / "log.csv", data_path("sample_session") / "log.csv", shallow=False)
+    _, data = read_session(data_path("sample_session"))
+    design = dataclasses.replace(DESIGN, bootstrap_fast=10)
+    res = identify(data, ROBOT, design, fast=True)
+    assert all(math.isfinite(v) for v in res.estimate.values())
+    assert all(math.isfinite(v) for v in res.regression.values())
+
+
+def test_design_validation(tmp_path):
+    assert DESIGN.average(True) < DESIGN.average(False)
+    text = data_path("identification.toml").read_text()
+    bad = tmp_path / "identification.toml"
+    bad.write_text(text.replace("zeta_count = 4", "zeta_count = 2.5"))
+    with pytest.raises(ParameterError, match="zeta_count"):
+        IdentificationDesign.default(bad)
+    bad.write_text(text.replace("epsilon = 0.05", "epsilon = -0.05"))
+    with pytest.raises(ParameterError, match="epsilon"):
+        IdentificationDesign.default(bad)
+
+
+def test_no_experiment_raises():
+    n = 60
+    data = {
+        name: np.zeros(n) for name in ("X_meas", "Y_meas", "psi_meas", "gamma_AR", "gamma_AL", "beat_time")
+    }
+    data["t"] = np.arange(n) / 30.0
+    data["zeta"] = np.ones(n)
+    with pytest.raises(ValueError, match="no single-fin experiment"):
+        experiment_rows(data, ROBOT, DESIGN)
