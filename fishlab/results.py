@@ -28,6 +28,7 @@ __all__ = [
     "trial_diagnostics",
     "claims_markdown",
     "summary_markdown",
+    "experiment_rows",
     "run_cases",
     "robustness_markdown",
 ]
@@ -230,20 +231,27 @@ def claims_markdown(claims: dict[str, Claim], experiments: dict[str, Experiment]
     return "\n".join(lines)
 
 
+def experiment_rows(experiment: Experiment, case: str) -> list[dict]:
+    """Rows ``{"case", "controller", metrics..., "steady_state_deg", "saturated", "trials",
+    "duration"}`` of one experiment (one per controller), for the robustness tables."""
+    rows = []
+    for name, summary in experiment.summary().items():
+        diag = _mean_diag(experiment, name)
+        rows.append({"case": case, "controller": name, **summary,
+                     "steady_state_deg": experiment.steady_state_orientation_error_deg(name),
+                     "saturated": diag["saturated"], "trials": len(experiment.trials[name]),
+                     "duration": experiment.trials[name][0].duration})  # fmt: skip
+    return rows
+
+
 def run_cases(cases: dict[str, dict], trials: int, seed: int = 0, progress: bool = True,
               **common) -> list[dict]:  # fmt: skip
     """Run :func:`fishlab.sim.compare` (both controllers) for each case ``{label: run_trial
-    kwargs}``; returns rows ``{"case", "controller", metrics..., "steady_state_deg",
-    "saturated"}``."""
+    kwargs}``; returns the :func:`experiment_rows` of every case."""
     rows = []
     for label, kwargs in cases.items():
         exp = compare(trials=trials, seed=seed, progress=progress, label=label, **(common | kwargs))
-        for name, summary in exp.summary().items():
-            diag = _mean_diag(exp, name)
-            rows.append({"case": label, "controller": name, **summary,
-                         "steady_state_deg": exp.steady_state_orientation_error_deg(name),
-                         "saturated": diag["saturated"], "trials": len(exp.trials[name]),
-                         "duration": exp.trials[name][0].duration})  # fmt: skip
+        rows += experiment_rows(exp, label)
     return rows
 
 
