@@ -246,6 +246,33 @@ class RobotParams:
         """A copy with some fields changed (validated again), e.g. ``drag_coef=1.2 * C_D``."""
         return replace(self, **changes)
 
+    def with_slender_body_yaw_inertia(self) -> RobotParams:
+        """A labelled variant beyond the paper: ``J_az`` from slender-body theory (kg m^2).
+
+        Table I's ``J_az = -2.7e-5 kg m^2`` (only 6 % of ``J_bz``) is implausibly small for a
+        body that yaws through water. Slender-body (strip) theory gives each cross-section of
+        local height ``h(x)`` the lateral added mass per unit length ``rho pi h(x)^2 / 4`` (a flat
+        plate of width ``h`` moving broadside); a section at ``x`` from the centre moves
+        sideways at ``omega x`` when the body yaws, so the yaw added inertia is
+
+            -J_az = int_{-L/2}^{L/2} rho pi h(x)^2 / 4 x^2 dx.
+
+        With the elliptic profile ``h(x) = H sqrt(1 - (2x/L)^2)`` of a body of length ``L`` and
+        height ``H`` the integral is ``rho pi H^2 L^3 / 120``, so (eq. 7's sign convention,
+        ``J3 = J_bz - J_az``)
+
+            J_az = -rho pi H^2 L^3 / 120,
+
+        about ``-2.0e-3 kg m^2`` for Table I's ``L = 0.198 m``, ``H = 0.1 m`` (``J3`` about
+        ``2.46e-3 kg m^2``, 5.4 times Table I's). No new number is stored: the value is derived
+        from ``body_length``, ``body_height`` and ``water_density``. Every other field is
+        unchanged. This is NOT the paper's robot; results obtained with it are labelled
+        "slender-body yaw variant".
+        """
+        return self.with_values(
+            added_inertia=-self.water_density * math.pi * self.body_height**2 * self.body_length**3 / 120
+        )
+
     # --- derived quantities (eq. 7-8) ---------------------------------------------------
     @property
     def m1(self) -> float:
