@@ -21,6 +21,7 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+from scipy.special import ndtri
 
 from fishlab.params import RobotParams
 from fishlab.vision import CameraCalibration, MarkerSpec, Pose
@@ -95,7 +96,8 @@ class SyntheticCamera:
         ``pose_source() -> Pose | None``; :meth:`read` renders that pose (e.g. the emulator's
         plant). None renders the empty tank.
     noise_std : float
-        Gaussian pixel noise, standard deviation in grey levels (0 = none).
+        Gaussian pixel noise, standard deviation in grey levels (0 = none), independent per
+        pixel, channel and frame, rounded to whole grey levels.
     blur_sigma : float
         Gaussian blur in px (0 = none), applied before the noise (optics, motion).
     jpeg_quality : int, optional
@@ -121,6 +123,8 @@ class SyntheticCamera:
         self.jpeg_quality = jpeg_quality
         self.pose_source = pose_source
         self.rng = rng if rng is not None else np.random.default_rng(0)
+        q = (np.arange(65536) + 0.5) / 65536
+        self._noise_lut = np.round(self.noise_std * ndtri(q)).astype(np.int16)
         self._background = self._render_background()
 
     # --- scene ----------------------------------------------------------------------------
@@ -180,8 +184,11 @@ class SyntheticCamera:
         if self.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma)
         if self.noise_std > 0:
-            noise = self.rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self.noise_std)
-            img = np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+            # Gaussian noise by inverse-CDF lookup of 16 random bits per sample, rounded to
+            # grey levels (the frame is 8-bit anyway): several times faster than
+            # standard_normal on a 1280x720x3 frame, exact std, tails to 4.3 sigma.
+            u = np.frombuffer(self.rng.bytes(2 * img.size), dtype=np.uint16).reshape(img.shape)
+            img = cv2.add(img, self._noise_lut[u], dtype=cv2.CV_8U)  # saturates at 0 and 255
         if self.jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
             if not ok:  # pragma: no cover - OpenCV always encodes a uint8 image
