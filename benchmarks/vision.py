@@ -16,6 +16,7 @@ import argparse
 import math
 import time
 
+import cv2
 import numpy as np
 
 from fishlab.camera import SyntheticCamera
@@ -65,12 +66,17 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=6.0, help="pixel noise std (grey levels)")
     ap.add_argument("--blur", type=float, default=1.2, help="blur sigma (px)")
     ap.add_argument("--jpeg", type=int, default=70, help="JPEG quality")
+    ap.add_argument("--cv-threads", type=int, default=None,
+                    help="cv2.setNumThreads (default: OpenCV's own choice)")  # fmt: skip
     args = ap.parse_args()
+    if args.cv_threads is not None:
+        cv2.setNumThreads(args.cv_threads)
     rng = np.random.default_rng(args.seed)
     cal = CameraCalibration.default()
     cam = SyntheticCamera(cal, noise_std=args.noise, blur_sigma=args.blur, jpeg_quality=args.jpeg,
                           rng=np.random.default_rng(args.seed + 1))  # fmt: skip
-    print(f"frames 1280x720, noise std {args.noise}, blur sigma {args.blur} px, JPEG quality {args.jpeg}")
+    print(f"frames 1280x720, noise std {args.noise}, blur sigma {args.blur} px, JPEG quality {args.jpeg}, "
+          f"OpenCV threads {cv2.getNumThreads()}")  # fmt: skip
     print(f"{'mode':34s} {'found':>7s} {'pos max/p95 mm':>16s} {'head max/p95 deg':>17s} "
           f"{'wall ms med/p95/max':>20s} {'cpu ms med/p95':>15s}")  # fmt: skip
     for name, poses, reset in (
