@@ -62,6 +62,8 @@ __all__ = [
     "fit_parameters",
     "identify",
     "main",
+    "model_coasting",
+    "model_turning_mean",
     "refine_parameters",
     "segment_experiments",
     "simulate_session",
@@ -652,25 +654,33 @@ def _problem(data, robot, rows, estimates, camera: CameraModel) -> _Problem:
     return _Problem(exps, ct, cy, cx0, tt, np.array(tm), sem, sig)
 
 
+def model_coasting(robot: RobotParams, exp: Experiment, state0, times) -> np.ndarray:
+    """Plant states (n, 6) at ``times`` (s) coasting from ``state0`` at ``exp.t_stop`` with both
+    fins still at ``gamma_0`` (``robot`` carries the parameter values to use)."""
+    times = np.asarray(times, dtype=float)
+    nb = max(1, math.ceil((times[-1] - exp.t_stop) / robot.period + 1e-9))
+    tr = simulate_plant(robot, [BeatPair.still(robot)] * nb, np.asarray(state0, dtype=float), t0=exp.t_stop)
+    return tr.at(times)
+
+
+def model_turning_mean(robot: RobotParams, exp: Experiment, times) -> np.ndarray:
+    """Plant's mean body velocity (3,) over the sample ``times`` of the steady-turning window,
+    the experiment's beats simulated from rest at ``exp.t_start``."""
+    pair = _single_fin_pair(robot, exp.side, exp.gamma_A, exp.zeta)
+    tr = simulate_plant(robot, [pair] * exp.beats, np.zeros(6), t0=exp.t_start)
+    return tr.at(np.asarray(times, dtype=float))[:, 3:].mean(axis=0)
+
+
 def _residual_blocks(params, prob: _Problem, robot: RobotParams):
     """Residual blocks per experiment: coasting poses / noise, turning means / standard error."""
     rob = _with_theta(robot, params[:4])
-    still = [BeatPair.still(rob)]
     blocks = []
     for i, e in enumerate(prob.exps):
-        x0 = params[4 + 6 * i : 10 + 6 * i]
-        times = prob.coast_t[i]
-        nb = math.ceil((times[-1] - e.t_stop) / rob.period + 1e-9) or 1
-        tr = simulate_plant(rob, still * nb, x0, t0=e.t_stop)
-        pred = tr.at(times)
+        pred = model_coasting(rob, e, params[4 + 6 * i : 10 + 6 * i], prob.coast_t[i])
         res = (pred[:, :3] - prob.coast_y[i]) / prob.sig
-        res[:, 2] = (
-            np.asarray(((pred[:, 2] - prob.coast_y[i][:, 2] + math.pi) % (2 * math.pi)) - math.pi)
-            / prob.sig[2]
-        )
-        pair = _single_fin_pair(rob, e.side, e.gamma_A, e.zeta)
-        trt = simulate_plant(rob, [pair] * e.beats, np.zeros(6), t0=e.t_start)
-        mean = trt.at(prob.turn_t[i])[:, 3:].mean(axis=0)
+        dpsi = (pred[:, 2] - prob.coast_y[i][:, 2] + math.pi) % (2 * math.pi) - math.pi
+        res[:, 2] = dpsi / prob.sig[2]
+        mean = model_turning_mean(rob, e, prob.turn_t[i])
         blocks.append(np.concatenate([res.ravel(), (mean - prob.turn_mean[i]) / prob.turn_sem[i]]))
     return blocks
 
@@ -690,6 +700,8 @@ def refine_parameters(data, robot, rows, estimates, theta0, camera: CameraModel 
     theta : ndarray (4,)
     jac_blocks : per-experiment (J_global, J_local, residual) at the solution, for the
         one-step bootstrap.
+    fit : dict
+        The fitted coasting states at the stop and the data the fit used (for figures).
     """
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
@@ -719,9 +731,12 @@ def refine_parameters(data, robot, rows, estimates, theta0, camera: CameraModel 
         rows_i = slice(offsets[i], offsets[i + 1])
         blocks.append((J[rows_i, :4], J[rows_i, 4 + 6 * i : 10 + 6 * i], sol.fun[rows_i]))
     theta = np.exp(sol.x[:4])
+    fit = {"experiments": prob.exps, "states": sol.x[4:].reshape(n, 6), "coast_t": prob.coast_t,
+           "coast_y": prob.coast_y, "turn_t": prob.turn_t, "turn_mean": prob.turn_mean,
+           "turn_sem": prob.turn_sem}  # fmt: skip
     # bootstrap blocks in the natural parameters: d/dtheta = d/dlog(theta) / theta
     blocks = [(Jg / theta[None, :], Jl, r) for Jg, Jl, r in blocks]
-    return theta, blocks
+    return theta, blocks, fit
 
 
 def _unlog(p: np.ndarray) -> np.ndarray:
@@ -779,6 +794,8 @@ class IdentificationResult:
     rows : list of ExperimentRows
     estimates : StateEstimates
         The observer output the regressions used.
+    fit : dict or None
+        Stage 2's fitted coasting states and data (see :func:`refine_parameters`).
     """
 
     estimate: dict
@@ -790,6 +807,15 @@ class IdentificationResult:
     level: float
     rows: list
     estimates: object
+    fit: dict | None = None
+
+    def theta(self) -> np.ndarray:
+        """Final estimates as an array in :data:`PARAMETERS` order."""
+        return np.array([self.estimate[k] for k in PARAMETERS])
+
+    def robot(self, robot: RobotParams) -> RobotParams:
+        """``robot`` with the identified values."""
+        return _with_theta(robot, self.theta())
 
     def table(self, truth: dict | None = None) -> str:
         """Markdown table of both stages' estimates and intervals (and errors against ``truth``)."""
@@ -854,18 +880,18 @@ def identify(
         [fit_parameters([rows[i] for i in p], design.iterations, lam0=theta1[3]) for p in picks]
     )
     if refine:
-        theta2, blocks = refine_parameters(data, robot, rows, estimates, theta1, camera)
+        theta2, blocks, fit = refine_parameters(data, robot, rows, estimates, theta1, camera)
         m = len(blocks)
         picks2 = [rng.integers(0, m, m) for _ in range(design.resamples(fast))]
         samples2 = _one_step_bootstrap(theta2, blocks, picks2)
     else:
-        theta2, samples2 = theta1, samples1
+        theta2, samples2, fit = theta1, samples1, None
     return IdentificationResult(
         {k: float(v) for k, v in zip(PARAMETERS, theta2, strict=True)},
         _interval(samples2, level),
         {k: float(v) for k, v in zip(PARAMETERS, theta1, strict=True)},
         _interval(samples1, level),
-        samples2, samples1, level, rows, estimates,
+        samples2, samples1, level, rows, estimates, fit,
     )  # fmt: skip
 
 

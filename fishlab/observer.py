@@ -51,6 +51,7 @@ __all__ = [
     "PoseObserver",
     "StateEstimates",
     "estimate_states",
+    "noise_lag_tradeoff",
     "wrap_angle",
 ]
 
@@ -532,3 +533,44 @@ def estimate_states(
         if extended:
             acc[k] = a
     return StateEstimates(times.copy(), inertial[:, :, 0].copy(), vel, acc, valid, measured)
+
+
+def noise_lag_tradeoff(
+    times,
+    states,
+    camera: CameraModel,
+    epsilons,
+    rng: np.random.Generator,
+    extended: bool = False,
+    skip: float = 1.0,
+) -> dict[str, np.ndarray]:
+    """Split the observer's velocity error into noise and lag for a range of gains.
+
+    The true ``states`` (n, 6) at ``times`` are measured once with camera noise and once
+    without (no dropped frames in either); for each ``epsilon`` the causal observer runs on
+    both. ``noise`` is the RMS difference of the two estimates (what the pixel noise costs),
+    ``lag`` the RMS error of the noise-free estimate against the truth (what the filtering
+    costs). Samples within ``skip`` s of the start are left out.
+
+    Returns
+    -------
+    dict
+        ``epsilon`` (m,), ``noise`` and ``lag`` (m, 3) for ``(v_cx, v_cy, omega_z)`` in
+        m/s, m/s, rad/s.
+    """
+    times = np.asarray(times, dtype=float)
+    states = np.asarray(states, dtype=float)
+    cam = camera.with_values(dropout_probability=0.0)
+    clean = cam.with_values(marker_noise_px=0.0).measure(times, states, rng)
+    noisy = cam.measure(times, states, rng)
+    noisy[0] = clean[0]
+    use = times >= times[0] + skip
+    eps_list = [float(e) for e in np.atleast_1d(epsilons)]
+    noise = np.zeros((len(eps_list), 3))
+    lag = np.zeros((len(eps_list), 3))
+    for i, eps in enumerate(eps_list):
+        a = estimate_states(times, clean, epsilon=eps, extended=extended)
+        b = estimate_states(times, noisy, epsilon=eps, extended=extended)
+        noise[i] = np.sqrt(np.mean((b.velocity_body[use] - a.velocity_body[use]) ** 2, axis=0))
+        lag[i] = np.sqrt(np.mean((a.velocity_body[use] - states[use, 3:]) ** 2, axis=0))
+    return {"epsilon": np.array(eps_list), "noise": noise, "lag": lag}

@@ -157,3 +157,15 @@ def test_parameter_file_validation(tmp_path):
     bad.write_text(text.replace("epsilon = -1.0", "epsilon = 0.1\nunknown = 1"))
     with pytest.raises(ParameterError, match="unknown"):
         ObserverParams.default(bad)
+
+
+def test_noise_lag_tradeoff_helper():
+    from fishlab.observer import noise_lag_tradeoff
+
+    t = np.arange(0.0, 8.0, 1.0 / 30.0)
+    pose, vel = _signal(t)
+    out = noise_lag_tradeoff(
+        t, np.column_stack([pose, vel]), CameraModel.default(), [0.05, 0.2], np.random.default_rng(1)
+    )
+    assert out["noise"].shape == (2, 3) and np.all(np.isfinite(out["lag"]))
+    assert np.all(out["noise"][0] > out["noise"][1]) and np.all(out["lag"][0] < out["lag"][1])
