@@ -52,7 +52,7 @@ import numpy as np
 
 from fishlab.control.common import FinCommand
 from fishlab.fins import averaged_fin_forces_array
-from fishlab.model import BeatPair, Scaling, UnitScaling, fin_inputs
+from fishlab.model import BeatPair, Scaling, UnitScaling
 from fishlab.params import FinBeat, ParameterError, RobotParams, data_path, load_toml_table
 
 __all__ = [
@@ -62,6 +62,7 @@ __all__ = [
     "exhaustive_reference",
     "attainable_set",
     "allocation_cost",
+    "random_targets",
     "SOLVERS",
 ]
 
@@ -86,6 +87,7 @@ _SCHEMA = {
         "max_iter": "fast_max_iter",
         "inner_iter": "fast_inner_iter",
         "zeta_tol": "fast_zeta_tol",
+        "n_correction": "fast_n_correction",
     },
     "reference": {
         "n_zeta": "ref_n_zeta",
@@ -98,7 +100,8 @@ _SOURCE = {name: (sec, key) for sec, keys in _SCHEMA.items() for key, name in ke
 # integer fields and their smallest allowed value
 _INTEGERS = {
     "ga_population_size": 4, "ga_generations": 1, "ga_seed": 0,
-    "fast_n_zeta": 3, "fast_n_amplitude": 3, "fast_n_polish": 1, "fast_max_iter": 1, "fast_inner_iter": 1,
+    "fast_n_zeta": 3, "fast_n_amplitude": 3, "fast_n_polish": 1, "fast_max_iter": 1,
+    "fast_inner_iter": 1, "fast_n_correction": 0,
     "ref_n_zeta": 3, "ref_n_amplitude": 3, "ref_n_polish": 1,
     "scipy_popsize": 2, "scipy_maxiter": 1,
 }  # fmt: skip
@@ -134,6 +137,7 @@ class AllocationSettings:
     fast_max_iter: int
     fast_inner_iter: int
     fast_zeta_tol: float
+    fast_n_correction: int
     ref_n_zeta: int
     ref_n_amplitude: int
     ref_n_polish: int
@@ -305,15 +309,23 @@ class _Context:
         )
 
     def finish(self, amp_r, amp_l, zeta, v, w, solver, t_start) -> Allocation:
-        """The returned :class:`Allocation`: realised u from ``fin_inputs`` of the beats."""
+        """The returned :class:`Allocation`, with the realised ``u`` of the (clipped) beats.
+
+        ``u`` is eq. (19)-(21) exactly as :func:`fishlab.model.fin_inputs` computes it for the
+        returned beats (same function, same operations; the tests check equality).
+        """
         amp_r, amp_l, zeta = self.clip(amp_r, amp_l, zeta)
-        pair = BeatPair(
-            FinBeat(self.gamma0, amp_r, self.period, zeta), FinBeat(self.gamma0, amp_l, self.period, zeta)
-        )
-        u = fin_inputs(pair, self.robot, self.scaling)
+        u = self.inputs(amp_r, amp_l, zeta)[0]
         u.setflags(write=False)
         cost = float(np.dot(w, (u - v) ** 2))
         return Allocation(amp_r, amp_l, zeta, cost, u, time.perf_counter() - t_start, solver)
+
+    def beats(self, allocation: Allocation) -> BeatPair:
+        """The fin beats of an allocation (this context's bias and period)."""
+        return BeatPair(
+            FinBeat(self.gamma0, allocation.gamma_AR, self.period, allocation.zeta_f),
+            FinBeat(self.gamma0, allocation.gamma_AL, self.period, allocation.zeta_f),
+        )
 
 
 _CONTEXTS: dict = {}
@@ -582,7 +594,49 @@ def _solve_small(mat, rhs, free, out, A):
 
 
 @numba.njit(cache=True)
-def _polish(p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbuf, wbuf, ws, ws_a):
+def _second_order_unit(p, r, sq_w, coef, free, H):
+    """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (K = 1, analytic) to ``H`` on the free variables."""
+    a, b, z = p[0], p[1], p[2]
+    h = (z * z - 1.0) / z
+    dh = 1.0 + 1.0 / (z * z)
+    d2h = -2.0 / (z * z * z)
+    k = (1.0 + z) ** 2 / z
+    dk = 1.0 - 1.0 / (z * z)
+    d2k = 2.0 / (z * z * z)
+    s_aa = 0.0
+    s_bb = 0.0
+    s_az = 0.0
+    s_bz = 0.0
+    s_zz = 0.0
+    for m in range(3):
+        sign = 1.0 if m == 0 else -1.0
+        c1h, c2h, c1k, c2k = coef[m, 0, 0], coef[m, 0, 1], coef[m, 1, 0], coef[m, 1, 1]
+        rw = r[m] * sq_w[m]
+        s_aa += rw * (2.0 * c2h * h + 2.0 * c2k * k)
+        s_bb += rw * sign * (2.0 * c2h * h + 2.0 * c2k * k)
+        s_az += rw * (dh * (c1h + 2.0 * c2h * a) + dk * (c1k + 2.0 * c2k * a))
+        s_bz += rw * sign * (dh * (c1h + 2.0 * c2h * b) + dk * (c1k + 2.0 * c2k * b))
+        ph = c1h * a + c2h * a * a + sign * (c1h * b + c2h * b * b)
+        pk = c1k * a + c2k * a * a + sign * (c1k * b + c2k * b * b)
+        s_zz += rw * (d2h * ph + d2k * pk)
+    if free[0] != 0.0:
+        H[0, 0] += s_aa
+        if free[2] != 0.0:
+            H[0, 2] += s_az
+            H[2, 0] += s_az
+    if free[1] != 0.0:
+        H[1, 1] += s_bb
+        if free[2] != 0.0:
+            H[1, 2] += s_bz
+            H[2, 1] += s_bz
+    if free[2] != 0.0:
+        H[2, 2] += s_zz
+
+
+@numba.njit(cache=True)
+def _polish(
+    p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbuf, wbuf, ws, ws_a, rtol=1e-15
+):
     """Bound-constrained damped Newton (Levenberg-Marquardt on the full Hessian) from ``p``.
 
     The Hessian of (39) is ``J^T J + sum_m r_m d^2 r_m``; the second term (central differences
@@ -624,24 +678,27 @@ def _polish(p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbu
             held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
             free[i] = 0.0 if held else 1.0
         # second-order term sum_m r_m d^2 r_m / dp_i dp_j on the free variables
-        for j in range(3):
-            if free[j] == 0.0:
-                continue
-            eps = 1e-7 * (hi[j] - lo[j])
-            for i in range(3):
-                q[i] = p[i]
-            q[j] = p[j] + eps
-            _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_plus, kbuf, wbuf)
-            q[j] = p[j] - eps
-            _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_minus, kbuf, wbuf)
-            for i in range(3):
-                if free[i] == 0.0:
+        if unit:
+            _second_order_unit(p, r, sq_w, coef, free, H)
+        else:
+            for j in range(3):
+                if free[j] == 0.0:
                     continue
-                acc = 0.0
-                for m in range(3):
-                    acc += r[m] * (j_plus[m, i] - j_minus[m, i]) / (2.0 * eps)
-                H[i, j] += 0.5 * acc
-                H[j, i] += 0.5 * acc
+                eps = 1e-7 * (hi[j] - lo[j])
+                for i in range(3):
+                    q[i] = p[i]
+                q[j] = p[j] + eps
+                _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_plus, kbuf, wbuf)
+                q[j] = p[j] - eps
+                _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_minus, kbuf, wbuf)
+                for i in range(3):
+                    if free[i] == 0.0:
+                        continue
+                    acc = 0.0
+                    for m in range(3):
+                        acc += r[m] * (j_plus[m, i] - j_minus[m, i]) / (2.0 * eps)
+                    H[i, j] += 0.5 * acc
+                    H[j, i] += 0.5 * acc
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
         accepted = False
         fn = f
@@ -668,10 +725,7 @@ def _polish(p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbu
             mu = max(mu * 10.0, 1e-6)
         if not accepted:
             break
-        moved = 0.0
         for i in range(3):
-            if hi[i] > lo[i]:
-                moved = max(moved, abs(pn[i] - p[i]) / (hi[i] - lo[i]))
             p[i] = pn[i]
             r[i] = rn[i]
             for j in range(3):
@@ -679,7 +733,7 @@ def _polish(p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbu
         decrease = f - fn
         f = fn
         mu = mu / 10.0
-        if decrease <= 1e-15 * f and moved < 1e-12:
+        if decrease <= rtol * f:
             break
     return f
 
@@ -837,7 +891,9 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
         lo2[0], lo2[1], lo2[2] = 0.0, 0.0, z
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
-        f = _polish(q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a)
+        f = _polish(
+            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-10
+        )
         phi[i], pa[i], pb[i] = f, q[0], q[1]
         if i > 0:
             q[0], q[1], q[2] = pa[i - 1], pb[i - 1], z
@@ -852,7 +908,9 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
         lo2[0], lo2[1], lo2[2] = 0.0, 0.0, z
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
-        f = _polish(q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a)
+        f = _polish(
+            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-10
+        )
         if f < phi[i]:
             phi[i], pa[i], pb[i] = f, q[0], q[1]
 
@@ -914,6 +972,41 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
     return out
 
 
+def _defect_correction(ctx: _Context, tables: _FastTables, p, v, w, settings: AllocationSettings):
+    """Remove the K-interpolation error of the polish (non-constant scaling only).
+
+    Defect correction: with ``d(p) = u_true(p) - u_model(p)`` (true K at ``p`` minus the
+    interpolated model), re-polish the model problem for the shifted target ``v - d(p)``; a few
+    rounds converge to the true problem's stationary point because ``d`` varies slowly. Each
+    round is kept only if the true cost drops.
+    """
+    sq_w = np.sqrt(w)
+    kbuf, wbuf, ws, ws_a = np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4))
+    r_buf, j_buf = np.empty(3), np.empty((3, 3))
+    lo = np.array([0.0, 0.0, ctx.zeta_min])
+    hi = np.array([ctx.amp_max**2, ctx.amp_max**2, ctx.zeta_max])
+
+    def true_u(q):
+        return ctx.inputs(math.sqrt(max(q[0], 0.0)), math.sqrt(max(q[1], 0.0)), q[2])[0]
+
+    best = p.copy()
+    u_best = true_u(best)
+    f_best = float(np.dot(w, (u_best - v) ** 2))
+    for _ in range(settings.fast_n_correction):
+        _residual(best, v, sq_w, tables.coef, False, tables.k_right, tables.k_left, tables.grid,
+                  r_buf, j_buf, kbuf, wbuf)  # fmt: skip
+        defect = u_best - (r_buf / sq_w + v)
+        q = best.copy()
+        _polish(q, lo, hi, v - defect, sq_w, tables.coef, False, tables.k_right, tables.k_left, tables.grid,
+                settings.fast_max_iter, kbuf, wbuf, ws, ws_a)  # fmt: skip
+        u_q = true_u(q)
+        f_q = float(np.dot(w, (u_q - v) ** 2))
+        if not f_q < f_best:
+            break
+        best, u_best, f_best = q, u_q, f_q
+    return best
+
+
 def _solve_fast(ctx: _Context, v, w, settings: AllocationSettings, t_start) -> Allocation:
     key = (settings.fast_n_zeta, settings.fast_n_amplitude)
     tables = ctx._fast.get(key)
@@ -924,9 +1017,10 @@ def _solve_fast(ctx: _Context, v, w, settings: AllocationSettings, t_start) -> A
         tables.k_right, tables.k_left, tables.grid, settings.fast_n_polish, settings.fast_max_iter,
         settings.fast_inner_iter, settings.fast_zeta_tol,
     )  # fmt: skip
-    result = ctx.finish(
-        math.sqrt(max(out[0], 0.0)), math.sqrt(max(out[1], 0.0)), out[2], v, w, "fast", t_start
-    )
+    p = out[:3].copy()
+    if not tables.unit:
+        p = _defect_correction(ctx, tables, p, v, w, settings)
+    result = ctx.finish(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2], v, w, "fast", t_start)
     # never worse than the best grid node (evaluated exactly in the tables)
     i, j, k = int(out[3]), int(out[4]), int(out[5])
     grid_cost = float(np.dot(w, (tables.right[i, j] + tables.left[i, k] - v) ** 2))
@@ -1178,3 +1272,33 @@ def attainable_set(robot: RobotParams, scaling: Scaling | None = None, n: int = 
     zs[0], zs[-1] = ctx.zeta_min, ctx.zeta_max
     right, left, _, _ = ctx.fin_tables(amps, zs)
     return (right[:, :, None, :] + left[:, None, :, :]).reshape(-1, 3)
+
+
+def random_targets(robot: RobotParams, n: int, seed: int, scaling: Scaling | None = None) -> np.ndarray:
+    """``n`` seeded test targets ``v`` (rows; m/s^2, m/s^2, rad/s^2) for allocators.
+
+    A mix, in this order, repeating: exactly producible targets (``u`` of a random feasible
+    fin setting, amplitudes and ``log zeta_f`` uniform), targets within twice the attainable
+    range per axis, far outside it (100 times), and producible targets perturbed by 1 % of
+    the range. The ranges are those of :func:`attainable_set`.
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"random_targets: n must be a positive integer, got {n!r}")
+    rng = np.random.default_rng(seed)
+    ctx = _context(robot, scaling, robot.gamma0, robot.period)
+    span = np.max(np.abs(attainable_set(robot, scaling, n=9)), axis=0)
+    out = np.empty((int(n), 3))
+    for m in range(int(n)):
+        kind = m % 4
+        amp = rng.uniform(0.0, ctx.amp_max, size=2)
+        zeta = math.exp(rng.uniform(math.log(ctx.zeta_min), math.log(ctx.zeta_max)))
+        producible = ctx.inputs(amp[0], amp[1], zeta)[0]
+        if kind == 0:
+            out[m] = producible
+        elif kind == 1:
+            out[m] = rng.uniform(-2.0, 2.0, size=3) * span
+        elif kind == 2:
+            out[m] = rng.uniform(-100.0, 100.0, size=3) * span
+        else:
+            out[m] = producible + 0.01 * rng.normal(size=3) * span
+    return out

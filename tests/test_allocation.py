@@ -1,0 +1,292 @@
+"""Tests of the inner-loop allocation, eq. (39) (fishlab.control.allocation)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fishlab.control import Allocation, allocate
+from fishlab.control.allocation import (
+    AllocationSettings,
+    allocation_cost,
+    attainable_set,
+    exhaustive_reference,
+    random_targets,
+)
+from fishlab.control.common import FinCommand
+from fishlab.fins import averaged_fin_forces
+from fishlab.model import BeatPair, UnitScaling, fin_inputs
+from fishlab.params import FinBeat, ParameterError, RobotParams, data_path
+
+ROBOT = RobotParams.paper()
+N_TARGETS = 200
+REL_TOL = 1e-4  # the issue's bound: fast never worse than the reference by more than 1e-4
+ABS_TOL = 1e-10  # costs are ~1e-1 .. 1e10; 1e-10 only matters for exactly producible targets
+
+
+class SmoothScaling:
+    """A smooth, side- and component-dependent synthetic scaling K(gamma_A, zeta) for tests."""
+
+    def factors(self, beat: FinBeat, side: str):
+        s = math.log(beat.zeta)
+        a = beat.gammaA
+        if side == "right":
+            return (1.0 + 0.3 * a - 0.1 * s, 0.8 + 0.2 * math.cos(s) * a, 1.1 - 0.25 * a * a + 0.05 * s)
+        return (0.9 + 0.2 * a + 0.1 * s * s, 1.2 - 0.3 * a, 0.95 + 0.2 * math.sin(2 * a) - 0.05 * s)
+
+
+def _beats(alloc: Allocation) -> BeatPair:
+    return BeatPair(ROBOT.beat(alloc.gamma_AR, alloc.zeta_f), ROBOT.beat(alloc.gamma_AL, alloc.zeta_f))
+
+
+def _check_result(alloc: Allocation, v, scaling=None, solver="fast"):
+    assert alloc.solver == solver
+    assert 0.0 <= alloc.gamma_AR <= ROBOT.amplitude_max
+    assert 0.0 <= alloc.gamma_AL <= ROBOT.amplitude_max
+    assert ROBOT.zeta_min <= alloc.zeta_f <= ROBOT.zeta_max
+    assert alloc.u.shape == (3,)
+    np.testing.assert_array_equal(alloc.u, fin_inputs(_beats(alloc), ROBOT, scaling))
+    assert alloc.cost == pytest.approx(allocation_cost(alloc.u, v), rel=1e-12, abs=1e-300)
+    assert math.isfinite(alloc.solve_time) and alloc.solve_time > 0
+
+
+@pytest.fixture(scope="module")
+def targets():
+    return random_targets(ROBOT, N_TARGETS, seed=2026)
+
+
+@pytest.fixture(scope="module")
+def solved(targets):
+    """(fast, reference) for every target."""
+    return [(allocate(v, ROBOT), exhaustive_reference(v, ROBOT)) for v in targets]
+
+
+# --- settings -----------------------------------------------------------------------------------
+def test_settings_are_the_papers_weights():
+    s = AllocationSettings.paper()
+    assert (s.q_x, s.q_y, s.q_w) == (700.0, 690.0, 640000.0)
+    assert s.ga_population_size >= 4 and s.ga_generations >= 1
+
+
+def test_settings_file_is_validated(tmp_path):
+    text = data_path("allocation.toml").read_text()
+    bad = tmp_path / "neg.toml"
+    bad.write_text(text.replace("q_w = 640000.0", "q_w = -1.0"))
+    with pytest.raises(ParameterError, match=r"\[weights\] q_w"):
+        AllocationSettings.from_toml(bad)
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text(text.replace("q_x = 700.0", "q_x = 700.0\nq_z = 1.0"))
+    with pytest.raises(ParameterError, match="unknown key 'q_z'"):
+        AllocationSettings.from_toml(unknown)
+    frac = tmp_path / "frac.toml"
+    frac.write_text(text.replace("population_size = 40", "population_size = 40.5"))
+    with pytest.raises(ParameterError, match="population_size"):
+        AllocationSettings.from_toml(frac)
+
+
+# --- input validation -------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "v", [[np.nan, 0, 0], [0, np.inf, 0], [0, 0], [[0, 0, 0]], np.zeros(4), "abc", None, [0, 0, "x"]]
+)
+def test_bad_target_raises(v):
+    with pytest.raises(ValueError):
+        allocate(v, ROBOT)
+    with pytest.raises(ValueError):
+        exhaustive_reference(v, ROBOT)
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="solver"):
+        allocate([0, 0, 0], ROBOT, solver="newton")
+    with pytest.raises(ValueError, match="weights"):
+        allocate([0, 0, 0], ROBOT, weights=(1.0, -1.0, 1.0))
+    with pytest.raises(ValueError, match="weights"):
+        allocate([0, 0, 0], ROBOT, weights=(1.0, 1.0))
+    with pytest.raises(ValueError, match="seed"):
+        allocate([0, 0, 0], ROBOT, solver="ga", seed=-1)
+    with pytest.raises(ValueError, match="period"):
+        allocate([0, 0, 0], ROBOT, period=0.0)
+    with pytest.raises(ValueError, match="gamma0"):
+        allocate([0, 0, 0], ROBOT, gamma0=float("nan"))
+    with pytest.raises(ValueError, match="scaling"):
+        allocate([0, 0, 0], ROBOT, scaling=object())
+    with pytest.raises(ValueError, match="n must be"):
+        attainable_set(ROBOT, n=1)
+
+
+# --- the fast solver against the exhaustive reference -----------------------------------------
+def test_targets_cover_unattainable_and_producible(targets, solved):
+    costs = np.array([ref.cost for _, ref in solved])
+    assert len(targets) >= 200
+    assert np.sum(costs < 1e-12) >= 50  # exactly producible targets
+    assert np.sum(costs > 1e3) >= 40  # far outside what the fins can produce
+    span = np.max(np.abs(attainable_set(ROBOT, n=9)), axis=0)
+    assert np.sum(np.any(np.abs(targets) > 10 * span, axis=1)) >= 40
+
+
+def test_fast_never_worse_than_reference(targets, solved):
+    worst = 0.0
+    for v, (fast, ref) in zip(targets, solved, strict=True):
+        _check_result(fast, v)
+        _check_result(ref, v, solver="reference")
+        assert fast.cost <= ref.cost * (1.0 + REL_TOL) + ABS_TOL, (v, fast, ref)
+        if ref.cost > 1e-6:
+            worst = max(worst, fast.cost / ref.cost - 1.0)
+    assert worst <= REL_TOL
+
+
+def test_exactly_producible_targets_are_recovered():
+    rng = np.random.default_rng(11)
+    recovered = 0
+    n = 40
+    for _ in range(n):
+        amp_r, amp_l = rng.uniform(0.0, ROBOT.amplitude_max, size=2)
+        zeta = math.exp(rng.uniform(math.log(ROBOT.zeta_min), math.log(ROBOT.zeta_max)))
+        v = fin_inputs(BeatPair(ROBOT.beat(amp_r, zeta), ROBOT.beat(amp_l, zeta)), ROBOT)
+        alloc = allocate(v, ROBOT)
+        assert alloc.cost < 1e-12
+        np.testing.assert_allclose(alloc.u, v, rtol=0, atol=1e-8)
+        close = max(
+            abs(alloc.gamma_AR - amp_r), abs(alloc.gamma_AL - amp_l), abs(math.log(alloc.zeta_f / zeta))
+        )
+        recovered += close < 1e-5
+    # (39) can have two exact preimages (the map (gamma_AR, gamma_AL, zeta) -> u is not
+    # injective everywhere); the original setting is found in nearly all cases
+    assert recovered >= 0.9 * n
+
+
+def test_mirror_symmetry():
+    """Swapping the fins flips u2 and u3: the mirrored target gets the mirrored allocation."""
+    for v in random_targets(ROBOT, 12, seed=5):
+        a = allocate(v, ROBOT)
+        b = allocate(v * np.array([1.0, -1.0, -1.0]), ROBOT)
+        assert b.cost == pytest.approx(a.cost, rel=1e-6, abs=1e-12)
+
+
+def test_zero_target_is_fins_still_or_exact():
+    alloc = allocate(np.zeros(3), ROBOT)
+    assert alloc.cost < 1e-20
+    np.testing.assert_allclose(alloc.u, 0.0, atol=1e-12)
+
+
+def test_far_outside_saturates_at_bounds():
+    v = np.array([10.0, 0.0, 100.0])  # far more thrust and yaw than the fins can give
+    alloc = allocate(v, ROBOT)
+    assert alloc.gamma_AR == pytest.approx(ROBOT.amplitude_max)
+    assert alloc.zeta_f == pytest.approx(ROBOT.zeta_max)
+    ref = exhaustive_reference(v, ROBOT)
+    assert alloc.cost <= ref.cost * (1 + REL_TOL)
+
+
+def test_determinism(targets):
+    for v in targets[:8]:
+        a, b = allocate(v, ROBOT), allocate(v, ROBOT)
+        assert (a.gamma_AR, a.gamma_AL, a.zeta_f, a.cost) == (b.gamma_AR, b.gamma_AL, b.zeta_f, b.cost)
+        np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_defaults_are_the_robots_and_unit_scaling_is_none(targets):
+    v = targets[5]
+    a = allocate(v, ROBOT)
+    b = allocate(
+        v, ROBOT, scaling=UnitScaling(), gamma0=ROBOT.gamma0, period=ROBOT.period, weights=(700, 690, 640000)
+    )
+    assert (a.gamma_AR, a.gamma_AL, a.zeta_f, a.cost) == (b.gamma_AR, b.gamma_AL, b.zeta_f, b.cost)
+
+
+def test_weights_change_the_solution():
+    v = np.array([0.06, 0.03, 0.5])  # unattainable: the weights decide the compromise
+    w_b = (700.0, 690.0, 1.0)
+    a = allocate(v, ROBOT)
+    b = allocate(v, ROBOT, weights=w_b)
+    assert b.cost == pytest.approx(allocation_cost(b.u, v, w_b), rel=1e-12)
+    assert (a.gamma_AR, a.gamma_AL, a.zeta_f) != (b.gamma_AR, b.gamma_AL, b.zeta_f)
+    # each is optimal for its own weights
+    assert allocation_cost(a.u, v) <= allocation_cost(b.u, v)
+    assert allocation_cost(b.u, v, w_b) <= allocation_cost(a.u, v, w_b)
+
+
+def test_non_default_bias_and_period():
+    gamma0, period = math.radians(60.0), 0.8
+    v = np.array([0.01, 0.005, 0.3])
+    alloc = allocate(v, ROBOT, gamma0=gamma0, period=period)
+    ref = exhaustive_reference(v, ROBOT, gamma0=gamma0, period=period)
+    pair = BeatPair(
+        FinBeat(gamma0, alloc.gamma_AR, period, alloc.zeta_f),
+        FinBeat(gamma0, alloc.gamma_AL, period, alloc.zeta_f),
+    )
+    np.testing.assert_array_equal(alloc.u, fin_inputs(pair, ROBOT))
+    assert alloc.cost <= ref.cost * (1 + REL_TOL) + ABS_TOL
+
+
+def test_result_is_frozen_and_converts_to_command():
+    alloc = allocate([0.01, 0.0, 0.2], ROBOT)
+    with pytest.raises(AttributeError):
+        alloc.cost = 0.0  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        alloc.u[0] = 1.0
+    cmd = alloc.command()
+    assert isinstance(cmd, FinCommand)
+    assert (cmd.gamma_AR, cmd.gamma_AL, cmd.zeta, cmd.solve_time) == (
+        alloc.gamma_AR, alloc.gamma_AL, alloc.zeta_f, alloc.solve_time,
+    )  # fmt: skip
+
+
+# --- non-constant scaling ---------------------------------------------------------------------
+def test_scaled_problem_against_reference():
+    scaling = SmoothScaling()
+    for v in random_targets(ROBOT, 16, seed=9, scaling=scaling):
+        fast = allocate(v, ROBOT, scaling=scaling)
+        ref = exhaustive_reference(v, ROBOT, scaling=scaling)
+        _check_result(fast, v, scaling=scaling)
+        _check_result(ref, v, scaling=scaling, solver="reference")
+        assert fast.cost <= ref.cost * (1.0 + REL_TOL) + 1e-8, (v, fast, ref)
+
+
+# --- the paper's GA and the SciPy optimizer ----------------------------------------------------
+def test_ga_is_seeded_bounded_and_never_better_than_fast(targets):
+    subset = targets[:10]  # all four kinds of target
+    for v in subset:
+        ga = allocate(v, ROBOT, solver="ga")
+        _check_result(ga, v, solver="ga")
+        fast = allocate(v, ROBOT)
+        assert fast.cost <= ga.cost * (1.0 + 1e-9) + ABS_TOL, (v, fast, ga)
+    again = allocate(subset[1], ROBOT, solver="ga")
+    first = allocate(subset[1], ROBOT, solver="ga", seed=AllocationSettings.paper().ga_seed)
+    assert (again.gamma_AR, again.gamma_AL, again.zeta_f) == (first.gamma_AR, first.gamma_AL, first.zeta_f)
+
+
+def test_scipy_solver(targets):
+    for v in targets[1:4]:
+        de = allocate(v, ROBOT, solver="scipy")
+        _check_result(de, v, solver="scipy")
+        assert allocate(v, ROBOT).cost <= de.cost * (1.0 + 1e-9) + ABS_TOL
+
+
+# --- attainable set ----------------------------------------------------------------------------
+def test_attainable_set():
+    n = 7
+    pts = attainable_set(ROBOT, n=n)
+    assert pts.shape == (n**3, 3)
+    assert np.all(np.isfinite(pts))
+    # the extreme forward thrust: both fins at full amplitude, zeta_max
+    full = ROBOT.beat(ROBOT.amplitude_max, ROBOT.zeta_max)
+    fx = 2 * averaged_fin_forces(full, ROBOT, "right")[0]
+    assert np.max(pts[:, 0]) == pytest.approx(fx, rel=1e-12)
+    assert np.min(pts[:, 0]) == pytest.approx(-fx, rel=1e-12)
+    # mirror symmetry of the set: (u1, u2, u3) attainable <=> (u1, -u2, -u3) attainable
+    mirrored = pts * np.array([1.0, -1.0, -1.0])
+    key = {tuple(np.round(p, 12)) for p in pts}
+    assert all(tuple(np.round(p, 12)) in key for p in mirrored)
+    # every allocation of a target inside the set reproduces it
+    v = pts[123]
+    assert allocate(v, ROBOT).cost < 1e-12
+
+
+def test_settings_replace_validation():
+    s = AllocationSettings.paper()
+    with pytest.raises(ParameterError, match="n_polish"):
+        replace(s, fast_n_polish=0)
