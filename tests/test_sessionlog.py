@@ -97,3 +97,13 @@ def test_header_is_plain_json(tmp_path):
     SessionLog.create(tmp_path, {"epsilon": 0.1}).close()
     head = json.loads((tmp_path / "header.json").read_text())
     assert head["units"]["t"] == "s" and head["epsilon"] == 0.1
+
+
+def test_readme_documents_every_column():
+    from fishlab.params import data_path
+
+    text = data_path("README.md").read_text()
+    for name, _, _ in COLUMNS:
+        assert f"`{name}`" in text
+    for name in FLAGS:
+        assert f"`{name}`" in text
