@@ -230,7 +230,7 @@ def test_fishlab_emulate_prints_a_port_that_works():
         port = first.split()[-1]
         with RobotLink(port) as link:
             link.send_fins(math.radians(30), math.radians(30), 3.0)
-            out, _ = proc.communicate(timeout=30)
+            out, _ = proc.communicate(timeout=120)  # generous: a cold numba cache compiles first
     finally:
         if proc.poll() is None:
             proc.kill()
