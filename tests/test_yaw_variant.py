@@ -5,10 +5,13 @@ import dataclasses
 import math
 import tomllib
 
+import numpy as np
 import pytest
 
 from fishlab import scaling as sc
-from fishlab.params import RobotParams
+from fishlab import yaw
+from fishlab.model import BeatPair
+from fishlab.params import ParameterError, RobotParams
 
 
 # --- the variant ---------------------------------------------------------------------------------
@@ -58,3 +61,80 @@ def test_variant_robot_and_errors(robot):
         sc.variant_robot("heavy")
     with pytest.raises(ValueError, match="unknown robot variant"):
         sc.variant_scaling_file("heavy")
+
+
+# --- fishlab.yaw ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def turning(robot):
+    return yaw.single_fin_pair(robot, math.radians(30), 3.0)
+
+
+def test_single_fin_pair_and_robot_with_j3(robot, turning):
+    assert turning.left.still and turning.right.gammaA == pytest.approx(math.radians(30))
+    with pytest.raises(ParameterError):
+        yaw.single_fin_pair(robot, math.radians(50), 3.0)
+    assert yaw.robot_with_j3(robot, 3.0).J3 == pytest.approx(3.0 * robot.J3)
+    assert yaw.robot_with_j3(robot, 3.0).body_inertia == robot.body_inertia
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="multiplier"):
+            yaw.robot_with_j3(robot, bad)
+
+
+def test_beat_yaw_statistics_on_a_known_signal():
+    t = np.linspace(0.0, 1.0, 2001)
+    gdot = np.sin(2 * np.pi * t)
+    b = yaw.BeatYaw(t, 0.3 * gdot, gdot, J3=1e-3, moment_coef=1e-2)
+    assert b.rate_gain == pytest.approx(0.3, rel=1e-9)
+    assert b.rate_correlation == pytest.approx(1.0, rel=1e-9)
+    assert abs(b.mean_omega) < 1e-12
+    assert b.rms_omega == pytest.approx(0.3 / math.sqrt(2), rel=1e-6)
+    assert b.damping_time_constant == pytest.approx(1e-3 / (2e-2 * b.rms_omega))
+    shifted = yaw.BeatYaw(t, 0.3 * np.cos(2 * np.pi * t), gdot, J3=1e-3, moment_coef=1e-2)
+    assert abs(shifted.rate_correlation) < 1e-6
+
+
+def test_within_beat_yaw_table_i_wags_without_turning_variant_turns(robot, turning):
+    table = yaw.within_beat_yaw(robot, turning)
+    slender = yaw.within_beat_yaw(robot.with_slender_body_yaw_inertia(), turning)
+    assert table.t[0] == 0.0 and table.t[-1] == pytest.approx(robot.period)
+    assert abs(table.mean_omega) < 0.05 * table.rms_omega  # wags (rms 0.4 rad/s) but hardly turns
+    assert table.rate_correlation > 0.85 > slender.rate_correlation
+    assert slender.mean_omega > 0.1
+    assert table.damping_time_constant < turning.right.power_time < slender.damping_time_constant
+
+
+def test_yaw_ratio_sweep(robot, turning):
+    sweep = yaw.yaw_ratio_sweep(robot, turning, [1.0, 5.0, 20.0])
+    np.testing.assert_allclose(sweep.J3, robot.J3 * np.array([1.0, 5.0, 20.0]))
+    # J3 cancels in the averaged model's equilibrium (eq. 10 with K = 1)
+    np.testing.assert_allclose(sweep.averaged_omega, sweep.averaged_omega[0], rtol=1e-9)
+    assert np.all(np.diff(sweep.ratio) > 0) and abs(sweep.ratio[0]) < 0.1 and sweep.ratio[-1] > 0.9
+    with pytest.raises(ValueError, match="does not turn"):
+        yaw.yaw_ratio_sweep(robot, BeatPair(turning.right, turning.right), [1.0])
+    with pytest.raises(ValueError, match="non-empty"):
+        yaw.yaw_ratio_sweep(robot, turning, [])
+
+
+def test_scaling_statistics(tmp_path):
+    stats = yaw.scaling_statistics(sc.variant_scaling_file("slender_body_yaw"))
+    assert set(stats) == {"train", "heldout"}
+    assert stats["heldout"]["n_runs"] == 192 and 0.0 < stats["train"]["K_m_r2"] <= 1.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text(sc.SCALING_FILE.read_text().replace("[validity]", "[validty]"))
+    with pytest.raises(ParameterError, match="validty"):
+        yaw.scaling_statistics(bad)
+
+
+def test_variant_comparison_rows_and_table(robot):
+    variant = robot.with_slender_body_yaw_inertia()
+    scaling = sc.load_scaling(sc.variant_scaling_file("slender_body_yaw"))
+    exps = yaw.variant_comparison(variant, scaling, trials=1, duration=6.0)
+    rows = yaw.comparison_rows(exps)
+    assert [(r["controller"], r["scaling"]) for r in rows] == [
+        ("backstepping", "identified (variant)"), ("pid", "-"), ("backstepping", "K = 1")]  # fmt: skip
+    assert exps["unit"].trials["backstepping"][0].info["plant_robot"] == variant
+    assert all(r["trials"] == 1 and math.isfinite(r["position_error_m"]) for r in rows)
+    table = yaw.rows_markdown(rows, "short")
+    assert table.startswith("### short") and table.count("\n| backstepping |") == 2
+    with pytest.raises(ValueError, match="no trial"):
+        yaw.plot_comparison_trials({})
