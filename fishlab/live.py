@@ -369,8 +369,7 @@ class Session:
             if session_log is not None:
                 session_log.close()
             if self.emulator is not None:
-                if not self.realtime:
-                    self.emulator.poll()  # let the emulated robot receive the stop frame
+                self._deliver()  # let the emulated robot receive the stop frame
                 self.emulator.close()
         return result
 
@@ -393,8 +392,6 @@ class Session:
             if self._stop_event.is_set():
                 result.reason = "stopped by user"
                 return
-            if self.emulator is not None and not self.realtime:
-                self.emulator.poll()
             frame = camera.read()
             pose = tracker.locate(frame) if frame is not None else None
             flags = 0
@@ -409,6 +406,7 @@ class Session:
                 if missing_for >= cfg.missing_neutral and neutral_since is None:
                     link.stop()
                     result.sent += 1
+                    self._deliver()
                     neutral_since = t
                     command = (0.0, 0.0, 1.0, 0.0)
                     reacquire = True
@@ -435,6 +433,7 @@ class Session:
                     cmd = self.controller.step(t, est.state(), ref)
                     link.send_fins(cmd.gamma_AR, cmd.gamma_AL, cmd.zeta)  # refuses NaN/out of range
                     result.sent += 1
+                    self._deliver()
                     command = (cmd.gamma_AR, cmd.gamma_AL, cmd.zeta, cmd.solve_time)
                     flags |= FLAGS["new_command"]
                     if plot is not None:
@@ -447,6 +446,13 @@ class Session:
                     clock.sleep(wait)
             else:
                 clock.sleep(t0 + frame_index * frame_dt - clock.now())
+
+    def _deliver(self) -> None:
+        """On the simulated clock, have the emulator read what was just written, at the same
+        session time (the bytes cross the pseudo-terminal asynchronously; waiting for them keeps
+        runs deterministic). In real time the emulator's own thread reads them."""
+        if self.emulator is not None and not self.realtime:
+            self.emulator.poll(timeout=0.05)
 
     def _log(self, session_log, result, t, pose, est, ref, command, flags, FLAGS):
         measured = (pose.x, pose.y, pose.psi) if pose is not None else (math.nan,) * 3

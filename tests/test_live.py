@@ -163,3 +163,10 @@ def test_sigkill_leaves_log_up_to_one_second_before(tmp_path):
         # session time of the last logged row, as wall time
         last_wall = header["started_unix"] + data["t"][-1] / header["speed"]
         assert last_wall >= killed_at - 1.0 - 0.2  # 0.2 s: the time stamp is taken just after logging starts
+
+
+def test_simulated_sessions_are_deterministic(tmp_path):
+    runs = [Session("pid", log_root=tmp_path / str(k)).run(4.0) for k in range(2)]
+    a, b = (r.arrays() for r in runs)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key])
