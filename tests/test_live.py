@@ -168,5 +168,6 @@ def test_sigkill_leaves_log_up_to_one_second_before(tmp_path):
 def test_simulated_sessions_are_deterministic(tmp_path):
     runs = [Session("pid", log_root=tmp_path / str(k)).run(4.0) for k in range(2)]
     a, b = (r.arrays() for r in runs)
+    a["commands"], b["commands"] = a["commands"][:, :3], b["commands"][:, :3]  # not the wall-clock solve time
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
