@@ -1,6 +1,5 @@
 """Backstepping outer loop (eq. 14-38): gains, derived Gamma, Lyapunov rate (35), aux system, step."""
 
-import importlib.util
 import math
 from types import SimpleNamespace
 
@@ -317,9 +316,6 @@ def test_step_rejects_bad_input(robot):
         ctrl.step(0.0, [0.0] * 6, (0.0,) * 6)
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("fishlab.control.allocation") is None, reason="allocation.py not written yet"
-)
 def test_step_with_real_allocator(robot):
     ctrl = Backstepping(robot)
     ref = piecewise_reference([(0.0, 0.005, 0.0)], psi0=0.0, duration=10.0).sample
@@ -336,7 +332,7 @@ def test_step_with_real_allocator(robot):
 def test_closed_loop_converges_and_v2_decreases(robot):
     ctrl = Backstepping(robot)
     ref = piecewise_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5), duration=40.0).sample
-    res = simulate_closed_loop(ctrl, ref, [0.8, 0.2, 1.0, 0.0, 0.0, 0.0], duration=40.0, dt=0.02)
+    res = simulate_closed_loop(ctrl, ref, [0.8, 0.2, 1.0, 0.0, 0.0, 0.0], duration=30.0, dt=0.05)
     assert np.all(np.diff(res.V2) <= 1e-12)
     assert np.max(np.abs(res.aux)) == 0.0  # u = v: the auxiliary system stays at rest
     assert np.linalg.norm(res.error[-1]) < 0.02 * np.linalg.norm(res.error[0])
@@ -347,7 +343,7 @@ def test_saturated_closed_loop_v2_still_decreases(robot):
     ref = piecewise_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5), duration=40.0).sample
     clip = box_saturation([5e-3, 5e-3, 0.05])
     x0 = [0.8, 0.2, 1.0, 0.0, 0.0, 0.0]
-    res = simulate_closed_loop(ctrl, ref, x0, duration=30.0, dt=0.02, realise=clip)
+    res = simulate_closed_loop(ctrl, ref, x0, duration=20.0, dt=0.05, realise=clip)
     assert np.max(np.abs(res.v - res.u)) > 1e-2  # saturation active
     assert np.max(np.abs(res.aux)) > 1e-2
     # dV2/dt = (35) <= 0 holds whatever u is (continuous time); RK4 error only
@@ -388,3 +384,29 @@ def test_compact_missing_terms():
     Zb, dXb = sp.symbols(r"\bar{Z}_1 \dot{\bar{X}}_e")
     assert sp.expand(c1 - (-z1 * (-z1 * l1 + l2) - z2 * l2 - s["K_Xe"] * dXb - s["K1"] * Zb)) == 0
     assert {str(a) for a in c2.free_symbols} >= {"K2", "K_Ye", "zeta_3", "zeta_4"}
+
+
+def test_sampled_simulation_matches_step_loop(robot):
+    """simulate_closed_loop(continuous=False) reproduces a loop of Backstepping.step calls with the
+    averaged model integrated over each sample (same inputs, same auxiliary states)."""
+    from fishlab.model import averaged_rhs
+
+    ref = piecewise_reference([(0.0, 0.005, 0.01)], psi0=0.0, start=(0.5, 0.5), duration=40.0).sample
+    u_max = [5e-3, 5e-3, 0.05]
+    x0 = np.array([0.8, 0.2, 1.0, 0.0, 0.0, 0.0])
+    sim = simulate_closed_loop(Backstepping(robot), ref, x0, 8.0, realise=box_saturation(u_max), dt=0.05,
+                               continuous=False, record_dt=1.0)  # fmt: skip
+    ctrl = Backstepping(robot, allocator=StubAllocator(u_max))
+    x = x0.copy()
+    for k in range(8):
+        ctrl.step(float(k), x, ref(float(k)))
+        u, h = ctrl.history[-1].u, 0.05
+        for _ in range(20):
+            k1 = averaged_rhs(x, u, robot)
+            k2 = averaged_rhs(x + h / 2 * k1, u, robot)
+            k3 = averaged_rhs(x + h / 2 * k2, u, robot)
+            k4 = averaged_rhs(x + h * k3, u, robot)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        np.testing.assert_allclose(sim.x[k + 1], x, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(sim.aux[k + 1], ctrl.aux, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(sim.v[k], ctrl.history[-1].v, rtol=1e-9, atol=1e-12)
