@@ -27,10 +27,20 @@ recorded session logs (:mod:`fishlab.sessionlog`) tomorrow:
 5. The two regressions depend on each other (the stopped-fin load needs ``lambda``, the turning
    balance needs the body coefficients); they are alternated to their common fixed point, which
    is the joint least-squares solution of both blocks.
-6. Confidence intervals: bootstrap over experiments (drawn with replacement, seeded).
+6. **Stage 2** (:func:`refine_parameters`): at the default camera noise (0.3 px, 1.8 mm/px)
+   the coasting robot moves at a few mm/s, as small as the EHGO's velocity noise, so stage 1's
+   regressors are noisy (errors-in-variables) and its estimates are far off (notebook 03). Stage
+   2 keeps the same plant model but fits its simulated response to the measured poses of each
+   coasting record and to the observed mean velocity of each steady-turning window (nonlinear
+   least squares, started from stage 1), which removes the derivatives of noisy data.
+7. Confidence intervals: bootstrap over experiments (drawn with replacement, seeded): full
+   re-fits for stage 1, the one-step (Gauss-Newton) bootstrap for stage 2.
+
+Simulation idealisation: a stopped fin returns to ``gamma_0`` instantly (no load from that
+return stroke); the tank walls are ignored.
 
 Everything works on the columns of a session log (``t``, measured pose, commanded
-``gamma_AR, gamma_AL, zeta`` and ``beat_time``), so :func:`identify` runs unchanged on
+``gamma_AR, gamma_AL, zeta`` and, optionally, ``beat_time``), so :func:`identify` runs unchanged on
 :func:`fishlab.sessionlog.read_session` output. ``python -m fishlab.identify --write-sample``
 regenerates the committed sample log ``data/sample_session/``.
 """
@@ -396,7 +406,7 @@ def segment_experiments(data: dict, robot: RobotParams, design: IdentificationDe
         raise ValueError("segment_experiments: commands must be finite")
     still = (cmd[:, 0] == 0) & (cmd[:, 1] == 0)
     cmd = np.where(still[:, None], 0.0, cmd)  # a still command's zeta is irrelevant
-    beat_time = np.asarray(data["beat_time"], dtype=float)
+    beat_time = np.asarray(data.get("beat_time", np.full(len(t), np.nan)), dtype=float)
     runs = _runs(cmd)
     out = []
     period = robot.period
@@ -504,14 +514,15 @@ def experiment_rows(data: dict, robot: RobotParams, design: IdentificationDesign
     if estimates is None:
         estimates = estimate_states(t, poses, epsilon=design.epsilon, extended=True, two_sided=True)
     vel, acc = estimates.velocity_body, estimates.acceleration_body
-    beat_time = np.asarray(data["beat_time"], dtype=float)
     rows = []
     for exp in segment_experiments(data, robot, design):
         beat = robot.beat(exp.gamma_A, exp.zeta)
         other = "left" if exp.side == "right" else "right"
         # turning: both fins' loads along the observed motion, then beat means
         s = exp.turning
-        tb = beat_time[s]
+        # fin phase from the experiment's beat clock (equals the logged beat_time; also works
+        # when a log has no beat_time: beats are then taken to start with the command)
+        tb = np.mod(t[s] - exp.t_start, robot.period)
         g, gd, gdd = fin_angle(tb, beat), fin_rate(tb, beat), fin_acceleration(tb, beat)
         n_t = len(tb)
         hyd_a, ine_a = _fin_loads(vel[s], g, gd, gdd, robot, exp.side)

@@ -109,3 +109,12 @@ def test_no_experiment_raises():
     data["zeta"] = np.ones(n)
     with pytest.raises(ValueError, match="no single-fin experiment"):
         experiment_rows(data, ROBOT, DESIGN)
+
+
+def test_log_without_beat_time(exact_session):
+    """A live log may lack beat_time (NaN): beats are then taken to start with the command."""
+    _, data, truth = exact_session
+    no_phase = dict(data, beat_time=np.full(len(data["t"]), np.nan))
+    a = fit_parameters(experiment_rows(data, ROBOT, DESIGN, estimates=truth)[0])
+    b = fit_parameters(experiment_rows(no_phase, ROBOT, DESIGN, estimates=truth)[0])
+    assert np.allclose(a, b, rtol=1e-9)
