@@ -750,15 +750,36 @@ def _profile(
     lo[0], lo[1], lo[2] = 0.0, 0.0, z
     hi[0], hi[1], hi[2] = grid[4], grid[4], z
     q[0], q[1], q[2] = best[0], best[1], z
-    return _polish(q, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a)
+    return _polish(
+        q, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-15
+    )
 
 
 @numba.njit(cache=True)
-def _nested(
+def _profile_slope(
+    s, start, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, q, ws, ws_a, lo, hi
+):
+    """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
+    inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
+    f = _profile(
+        s, start, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, q, ws, ws_a, lo, hi
+    )
+    r = ws[0]
+    jac = ws[9:12]
+    _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+    g = 0.0
+    for m in range(3):
+        g += 2.0 * r[m] * jac[m, 2]
+    return f, g * q[2]
+
+
+@numba.njit(cache=True)
+def _golden(
     p, s_lo, s_hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, s_tol, kbuf, wbuf, ws, ws_a
 ):
     """Golden-section search in ``log zeta`` over ``[s_lo, s_hi]`` of the profile ``phi``
-    (exact 2-D minimisation in ``(a, b)`` for each zeta); ``p`` becomes the best point seen."""
+    (exact 2-D minimisation in ``(a, b)`` for each zeta); ``p`` becomes the best point seen.
+    The fallback of :func:`_nested` when the slopes at the ends do not bracket a minimum."""
     q = ws[27]
     best = ws[28]
     lo = ws[29]
@@ -855,6 +876,72 @@ def _nested(
 
 
 @numba.njit(cache=True)
+def _nested(
+    p, s_lo, s_hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, s_tol, kbuf, wbuf, ws, ws_a
+):
+    """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
+    over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
+    safeguard) when the end slopes bracket a minimum, else by golden section; ``p`` becomes the
+    best point seen, returns its cost."""
+    q = ws[27]
+    best = ws[28]
+    lo = ws[29]
+    hi = ws[30]
+    start = np.empty(2)
+    start[0], start[1] = p[0], p[1]
+    f_best = np.inf
+    args = (v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, q, ws, ws_a, lo, hi)
+    fa, ga = _profile_slope(s_lo, start, *args)
+    if fa < f_best:
+        f_best = fa
+        best[:] = q
+    fb, gb = _profile_slope(s_hi, start, *args)
+    if fb < f_best:
+        f_best = fb
+        best[:] = q
+    sa, sb = s_lo, s_hi
+    if ga < 0.0 < gb:
+        side = 0
+        same = 0
+        for _ in range(200):
+            if abs(sb - sa) < s_tol:
+                break
+            sc = sb - gb * (sb - sa) / (gb - ga)
+            # bisection after two retentions of the same end: the bracket then at least halves
+            # every third step even where the slope spans many decades (a wall of phi)
+            if same >= 2 or not (min(sa, sb) < sc < max(sa, sb)):
+                sc = 0.5 * (sa + sb)
+                same = 0
+            start[0], start[1] = best[0], best[1]
+            fc, gc = _profile_slope(sc, start, *args)
+            if fc < f_best:
+                f_best = fc
+                best[:] = q
+            if gc == 0.0:
+                break
+            if gc * gb > 0.0:
+                sb, gb = sc, gc
+                if side == 1:
+                    ga *= 0.5
+                    same += 1
+                side = 1
+            else:
+                sa, ga = sc, gc
+                if side == -1:
+                    gb *= 0.5
+                    same += 1
+                side = -1
+        p[:] = best
+        return f_best
+    p[:] = best
+    if (ga >= 0.0 and s_lo <= math.log(grid[5]) + 1e-12) or (gb <= 0.0 and s_hi >= math.log(grid[6]) - 1e-12):
+        return f_best  # the minimum is at the domain's end of the bracket
+    return _golden(
+        p, s_lo, s_hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, s_tol, kbuf, wbuf, ws, ws_a
+    )
+
+
+@numba.njit(cache=True)
 def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, inner_iter,
                   kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best):  # fmt: skip
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
@@ -892,13 +979,28 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
         f = _polish(
-            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-10
+            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-8
         )
         phi[i], pa[i], pb[i] = f, q[0], q[1]
         if i > 0:
             q[0], q[1], q[2] = pa[i - 1], pb[i - 1], z
             f = _polish(
-                q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a
+                q,
+                lo2,
+                hi2,
+                v,
+                sq_w,
+                coef,
+                unit,
+                k_right,
+                k_left,
+                grid,
+                inner_iter,
+                kbuf,
+                wbuf,
+                ws,
+                ws_a,
+                1e-10,
             )
             if f < phi[i]:
                 phi[i], pa[i], pb[i] = f, q[0], q[1]
@@ -909,7 +1011,7 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
         f = _polish(
-            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-10
+            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-8
         )
         if f < phi[i]:
             phi[i], pa[i], pb[i] = f, q[0], q[1]
@@ -964,7 +1066,9 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
         _nested(
             p, s_lo, s_hi, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, s_tol, kbuf, wbuf, ws, ws_a
         )
-        f = _polish(p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbuf, wbuf, ws, ws_a)
+        f = _polish(
+            p, lo, hi, v, sq_w, coef, unit, k_right, k_left, grid, max_iter, kbuf, wbuf, ws, ws_a, 1e-15
+        )
         if f < f_best:
             f_best = f
             out[0], out[1], out[2] = p[0], p[1], p[2]
@@ -998,7 +1102,7 @@ def _defect_correction(ctx: _Context, tables: _FastTables, p, v, w, settings: Al
         defect = u_best - (r_buf / sq_w + v)
         q = best.copy()
         _polish(q, lo, hi, v - defect, sq_w, tables.coef, False, tables.k_right, tables.k_left, tables.grid,
-                settings.fast_max_iter, kbuf, wbuf, ws, ws_a)  # fmt: skip
+                settings.fast_max_iter, kbuf, wbuf, ws, ws_a, 1e-15)  # fmt: skip
         u_q = true_u(q)
         f_q = float(np.dot(w, (u_q - v) ** 2))
         if not f_q < f_best:
@@ -1231,7 +1335,7 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
         minimize_scalar(profile, bounds=(s_nodes[max(i - 1, 0)], s_nodes[min(i + 1, n_z - 1)]),
                         method="bounded", options={"xatol": s_tol, "maxiter": 200})  # fmt: skip
         p = seen["p"].copy()
-        _polish(p, lo, hi, *m_args, 200, kbuf, wbuf, ws, ws_a)
+        _polish(p, lo, hi, *m_args, 200, kbuf, wbuf, ws, ws_a, 1e-15)
         f = true_cost(p)
         if f < best_f:
             best_p, best_f = p.copy(), f
