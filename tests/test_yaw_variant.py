@@ -2,6 +2,7 @@
 the yaw-authority helpers of fishlab.yaw (notebook 08)."""
 
 import dataclasses
+import hashlib
 import math
 import tomllib
 
@@ -11,7 +12,7 @@ import pytest
 from fishlab import scaling as sc
 from fishlab import yaw
 from fishlab.model import BeatPair
-from fishlab.params import ParameterError, RobotParams
+from fishlab.params import DATA_DIR, ParameterError, RobotParams
 
 
 # --- the variant ---------------------------------------------------------------------------------
@@ -138,3 +139,25 @@ def test_variant_comparison_rows_and_table(robot):
     assert table.startswith("### short") and table.count("\n| backstepping |") == 2
     with pytest.raises(ValueError, match="no trial"):
         yaw.plot_comparison_trials({})
+
+
+def test_variant_file_is_current(robot, tmp_path):
+    """The committed variant file matches a fresh ``--write --variant slender_body_yaw`` (not stale)."""
+    path = sc.variant_scaling_file("slender_body_yaw")
+    with path.open("rb") as fh:
+        committed = tomllib.load(fh)
+    assert committed["provenance"]["robot_sha256"] == hashlib.sha256(
+        (DATA_DIR / "robot.toml").read_bytes()).hexdigest()  # fmt: skip
+    sc.write_scaling(tmp_path / "fresh.toml", robot, variant="slender_body_yaw")
+    with (tmp_path / "fresh.toml").open("rb") as fh:
+        fresh = tomllib.load(fh)
+    for doc in (fresh, committed):
+        del doc["provenance"]["generated"], doc["provenance"]["commit"]
+    assert fresh["provenance"] == committed["provenance"]
+    np.testing.assert_allclose(
+        sc.load_scaling(tmp_path / "fresh.toml").coefficients, sc.load_scaling(path).coefficients,
+        rtol=1e-9, atol=1e-12,
+    )  # fmt: skip
+    for section in ("statistics_train", "statistics_heldout"):
+        for key, value in committed[section].items():
+            assert fresh[section][key] == pytest.approx(value, rel=1e-5), (section, key)
