@@ -24,6 +24,7 @@ Units: errors in m, m, rad; velocities in m/s, m/s, rad/s; inputs ``u, v`` are a
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -212,23 +213,35 @@ def propagate_auxiliary(aux, du, X_e: float, Y_e: float, zetas, duration: float)
     """Exact solution of the auxiliary system (23) over ``duration`` s with ``du``, ``X_e``, ``Y_e``
     held constant (zero-order hold over one control sample).
 
-    (23) is then linear with constant forcing; the solution is ``expm`` of the 7x7 augmented
-    matrix (no special case when ``zeta_1 = zeta_2`` or ``zeta_5 = zeta_6``).
+    (23) is then linear with constant forcing ``b``: ``lambda(t) = e^{At} lambda(0) +
+    (int_0^t e^{As} ds) b``, both matrices from one ``expm`` of a 12x12 block matrix, cached per
+    (gains, duration) (no special case when ``zeta_1 = zeta_2`` or ``zeta_5 = zeta_6``).
     """
     if not (math.isfinite(duration) and duration >= 0):
         raise ValueError(f"propagate_auxiliary: duration must be >= 0 s, got {duration!r}")
     lam = _finite_vector(aux, 6, "aux")
     d = _finite_vector(du, 3, "du")
-    z = np.asarray(zetas, dtype=float)
-    A = np.zeros((7, 7))
+    forcing = np.array([0.0, d[0] + Y_e * d[2], 0.0, d[1] - X_e * d[2], 0.0, d[2]])
+    transition, integral = _auxiliary_transition(tuple(float(x) for x in zetas), float(duration))
+    return transition @ lam + integral @ forcing
+
+
+@functools.lru_cache(maxsize=64)
+def _auxiliary_transition(zetas: tuple, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    """``exp(A t)`` and ``int_0^t exp(A s) ds`` of the homogeneous part of (23); they depend only
+    on the gains and the sample time, so each control step costs two 6x6 products."""
+    A = np.zeros((6, 6))
     for i in range(6):
-        A[i, i] = -z[i]
+        A[i, i] = -zetas[i]
     A[0, 1] = A[2, 3] = A[4, 5] = 1.0
-    A[1, 6] = d[0] + Y_e * d[2]
-    A[3, 6] = d[1] - X_e * d[2]
-    A[5, 6] = d[2]
-    out = expm(A * duration) @ np.append(lam, 1.0)
-    return out[:6]
+    block = np.zeros((12, 12))
+    block[:6, :6] = A
+    block[:6, 6:] = np.eye(6)
+    full = expm(block * duration)  # [[e^{At}, int_0^t e^{As} ds], [0, I]]
+    transition, integral = full[:6, :6].copy(), full[:6, 6:].copy()
+    transition.setflags(write=False)
+    integral.setflags(write=False)
+    return transition, integral
 
 
 # --- diagnostics ----------------------------------------------------------------------------
