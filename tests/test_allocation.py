@@ -82,7 +82,7 @@ def test_settings_file_is_validated(tmp_path):
     with pytest.raises(ParameterError, match="unknown key 'q_z'"):
         AllocationSettings.from_toml(unknown)
     frac = tmp_path / "frac.toml"
-    frac.write_text(text.replace("population_size = 40", "population_size = 40.5"))
+    frac.write_text(text.replace("population_size = 50", "population_size = 50.5"))
     with pytest.raises(ParameterError, match="population_size"):
         AllocationSettings.from_toml(frac)
 

@@ -19,20 +19,35 @@ Solvers
     Exploits the structure of (11)-(13): for a fixed ``zeta_f`` every fin force is a quadratic
     polynomial in ``a = gamma_A^2``, ``h(zeta) (c1 a + c2 a^2) + k(zeta) (d1 a + d2 a^2)`` with
     ``h = (zeta^2 - 1)/zeta`` and ``k = (1 + zeta)^2/zeta`` (the coefficients are read off
-    :func:`fishlab.fins.averaged_fin_forces_array` and verified against it). A dense grid over
-    ``(log zeta_f, gamma_AR^2, gamma_AL^2)`` built from exact per-fin tables (the two fins only
-    share ``zeta_f``, so the 3-D grid costs two 2-D tables) gives every grid local minimum; the
-    best few are polished by a bound-constrained Levenberg-Marquardt on the weighted residuals
-    (invariant to the bad scaling ``Q_w / Q_x ~ 900``), with analytic Jacobians (numba). A
-    non-constant scaling ``K`` enters the tables exactly at the nodes and the polish through a
-    bicubic interpolant of ``K`` on the same nodes; the returned point is always re-evaluated
-    with the true ``K`` and is never worse than the best grid node.
+    :func:`fishlab.fins.averaged_fin_forces_array` and verified against it), so the cost and
+    its exact Jacobian and Hessian are cheap closed forms (numba). Steps:
+
+    1. A grid over ``(log zeta_f, gamma_AR^2, gamma_AL^2)`` from exact per-fin tables (the fins
+       only share ``zeta_f``, so the 3-D grid costs two 2-D tables); for every zeta node its
+       best amplitude pair.
+    2. The profile ``phi(zeta) = min over (gamma_AR^2, gamma_AL^2)`` at every zeta node: a 2-D
+       bound-constrained damped Newton (full Hessian) from the node's best pair and, by
+       continuation, from both neighbouring nodes' solutions.
+    3. For the ``n_polish`` lowest local minima of the profile, the 1-D minimum of ``phi``
+       within one node either side: a root search on its slope (envelope theorem; Illinois
+       regula falsi with bisection steps), golden section where the end slopes do not bracket
+       a minimum.
+    4. A 3-D bound-constrained damped-Newton polish; the result, re-evaluated with the official
+       functions, is never worse than the best grid node.
+
+    Why nested: the cost is badly scaled (``Q_w / Q_x ~ 900``, and the yaw input is ~60 times
+    the surge input), so the valley of (39) is narrow and curved in ``zeta_f``; a single 3-D
+    local polish crawls along it and stops short, while for a fixed ``zeta_f`` the valley is
+    nearly straight in the squared amplitudes. A non-constant scaling ``K`` enters the tables
+    exactly at the nodes and the Newton steps through a bicubic interpolant of ``K`` on the same
+    nodes, followed by a few defect-correction rounds with the true ``K``
+    (:func:`_defect_correction`); the returned cost always uses the true ``K``.
 ``"ga"``
     The paper's method: an elitist genetic algorithm, here pymoo's single-objective ``GA``
     (binary tournament, SBX crossover, polynomial mutation, ``(mu + lambda)`` fitness survival,
     duplicate elimination) over ``(gamma_AR, gamma_AL, zeta_f)`` with a fixed number of
     generations; population, generations, operators and default seed from ``[ga]``
-    (40 individuals, 50 generations, seed 0 as shipped).
+    (50 individuals, 60 generations, seed 0 as shipped).
 ``"scipy"``
     :func:`scipy.optimize.differential_evolution` with its L-BFGS-B polish (``[scipy]``), a
     general-purpose global optimizer for comparison.
