@@ -1025,17 +1025,32 @@ def plot_fit(result: IdentificationResult, data: dict, robot: RobotParams, truth
 
 
 def main(argv=None) -> int:
-    """``python -m fishlab.identify --write-sample [--folder PATH]``."""
+    """``python -m fishlab.identify --write-sample [--folder PATH]`` regenerates the sample log;
+    ``python -m fishlab.identify --session FOLDER [--robot robot.toml] [--fast]`` identifies the
+    parameters of a recorded session and prints the table."""
     parser = argparse.ArgumentParser(prog="python -m fishlab.identify", description=__doc__.splitlines()[0])
     parser.add_argument("--write-sample", action="store_true", help="regenerate data/sample_session/")
     parser.add_argument("--folder", default=None, help="output folder (default data/sample_session)")
+    parser.add_argument("--session", default=None, help="identify from this session folder")
+    parser.add_argument(
+        "--robot", default=None, help="robot file with the known values (default data/robot.toml)"
+    )
+    parser.add_argument("--fast", action="store_true", help="fewer bootstrap resamples")
     args = parser.parse_args(argv)
-    if not args.write_sample:
-        parser.print_help()
-        return 2
-    folder = write_sample(args.folder)
-    print(f"wrote {folder}")
-    return 0
+    if args.write_sample:
+        folder = write_sample(args.folder)
+        print(f"wrote {folder}")
+        return 0
+    if args.session:
+        from fishlab.sessionlog import read_session
+
+        robot = RobotParams.paper() if args.robot is None else RobotParams.from_toml(args.robot)
+        header, data = read_session(args.session)
+        result = identify(data, robot, fast=args.fast)
+        print(result.table(header.get("true_parameters")))
+        return 0
+    parser.print_help()
+    return 2
 
 
 if __name__ == "__main__":

@@ -120,3 +120,11 @@ def test_log_without_beat_time(exact_session):
     b = fit_parameters(experiment_rows(no_phase, ROBOT, DESIGN, estimates=truth)[0])
     assert np.allclose(a, TRUE, rtol=1e-4)
     assert np.all(np.isfinite(b)) and np.allclose(b, TRUE, rtol=0.05)
+
+
+def test_command_line(capsys):
+    from fishlab.identify import main
+
+    assert main([]) == 2
+    assert main(["--session", str(data_path("sample_session")), "--fast"]) == 0
+    assert "| normal_force_coef |" in capsys.readouterr().out
