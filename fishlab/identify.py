@@ -64,6 +64,7 @@ from fishlab.sessionlog import FLAGS, SessionLog
 __all__ = [
     "PARAMETERS",
     "Experiment",
+    "ExperimentRows",
     "IdentificationDesign",
     "IdentificationResult",
     "coasting_bias_without_fins",
@@ -579,8 +580,9 @@ def fit_parameters(rows, iterations: int = 30, lam0: float | None = None, includ
     iterations : int
         Maximum alternations (stops when lambda changes by < 1e-10 relative).
     lam0 : float, optional
-        Starting lambda (default: the turning regression with zero body coefficients... then
-        refined; any positive start converges because the coupling is weak).
+        Lambda used in the first coasting regression (default 0: the stopped-fin load left out
+        of the first pass). The alternation converges from any start because the stopped-fin
+        load is a small part of the coasting balance (weak coupling).
     include_fins : bool
         False reproduces the naive coasting regression that ignores the stopped fins' load
         (and then lambda is not re-used in the coasting step).
