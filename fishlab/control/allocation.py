@@ -99,15 +99,19 @@ _SCHEMA = {
         "n_zeta": "fast_n_zeta",
         "n_amplitude": "fast_n_amplitude",
         "n_polish": "fast_n_polish",
+        "n_extra": "fast_n_extra",
         "max_iter": "fast_max_iter",
         "inner_iter": "fast_inner_iter",
         "zeta_tol": "fast_zeta_tol",
         "n_correction": "fast_n_correction",
+        "n_zeta_scaled": "fast_n_zeta_scaled",
+        "n_amplitude_scaled": "fast_n_amplitude_scaled",
     },
     "reference": {
         "n_zeta": "ref_n_zeta",
         "n_amplitude": "ref_n_amplitude",
         "n_polish": "ref_n_polish",
+        "n_model_scaled": "ref_n_model_scaled",
     },
     "scipy": {"popsize": "scipy_popsize", "maxiter": "scipy_maxiter", "tol": "scipy_tol"},
 }
@@ -116,7 +120,9 @@ _SOURCE = {name: (sec, key) for sec, keys in _SCHEMA.items() for key, name in ke
 _INTEGERS = {
     "ga_population_size": 4, "ga_generations": 1, "ga_seed": 0,
     "fast_n_zeta": 3, "fast_n_amplitude": 3, "fast_n_polish": 1, "fast_max_iter": 1,
-    "fast_inner_iter": 1, "fast_n_correction": 0,
+    "fast_inner_iter": 1, "fast_n_correction": 0, "fast_n_extra": 0,
+    "fast_n_zeta_scaled": 3, "fast_n_amplitude_scaled": 3,
+    "ref_n_model_scaled": 3,
     "ref_n_zeta": 3, "ref_n_amplitude": 3, "ref_n_polish": 1,
     "scipy_popsize": 2, "scipy_maxiter": 1,
 }  # fmt: skip
@@ -149,13 +155,17 @@ class AllocationSettings:
     fast_n_zeta: int
     fast_n_amplitude: int
     fast_n_polish: int
+    fast_n_extra: int
     fast_max_iter: int
     fast_inner_iter: int
     fast_zeta_tol: float
     fast_n_correction: int
+    fast_n_zeta_scaled: int
+    fast_n_amplitude_scaled: int
     ref_n_zeta: int
     ref_n_amplitude: int
     ref_n_polish: int
+    ref_n_model_scaled: int
     scipy_popsize: int
     scipy_maxiter: int
     scipy_tol: float
@@ -471,14 +481,18 @@ class _FastTables:
         self.left = np.ascontiguousarray(self.left)
         self.coef = _structure_coefficients(ctx)
         self.unit = k_right is None
+        # K is interpolated on nodes uniform in (log zeta, gamma_A): a scaling smooth in gamma_A
+        # is not smooth in gamma_A^2 at 0
+        amp_k = np.linspace(0.0, ctx.amp_max, n_amp)
         if self.unit:
             self.k_right = np.ones((1, 1, 3))
             self.k_left = np.ones((1, 1, 3))
         else:
+            _, _, k_right, k_left = ctx.fin_tables(amp_k, self.z_nodes)
             self.k_right = np.ascontiguousarray(_pad(k_right))
             self.k_left = np.ascontiguousarray(_pad(k_left))
         self.grid = np.array(
-            [self.s_nodes[0], self.s_nodes[1] - self.s_nodes[0], 0.0, self.a_nodes[1],
+            [self.s_nodes[0], self.s_nodes[1] - self.s_nodes[0], 0.0, amp_k[1],
              ctx.amp_max**2, ctx.zeta_min, ctx.zeta_max],
         )  # fmt: skip
 
@@ -501,9 +515,10 @@ def _cubic_weights(t, wbuf, row):
 
 @numba.njit(cache=True)
 def _interp_k(table, s, a, grid, kbuf, row, wbuf):
-    """Bicubic (Catmull-Rom) interpolant of a padded K table at ``(log zeta, a)``.
+    """Bicubic (Catmull-Rom) interpolant of a padded K table at ``(log zeta, gamma_A = a)``.
 
-    Writes K to ``kbuf[row]``, dK/d(log zeta) to ``kbuf[row + 1]``, dK/da to ``kbuf[row + 2]``.
+    Writes K to ``kbuf[row]``, dK/d(log zeta) to ``kbuf[row + 1]``, dK/d(gamma_A) to
+    ``kbuf[row + 2]``.
     """
     n_s = table.shape[0] - 2
     n_a = table.shape[1] - 2
@@ -539,9 +554,16 @@ def _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
     k = (1.0 + z) ** 2 / z
     dk = 1.0 - 1.0 / (z * z)
     if not unit:
+        # K(gamma_A, log zeta): chain rule dK/da = dK/dgamma_A / (2 gamma_A); the force is
+        # O(a), so force * dK/da -> 0 as a -> 0
         s = math.log(z)
-        _interp_k(k_right, s, a, grid, kbuf, 0, wbuf)
-        _interp_k(k_left, s, b, grid, kbuf, 3, wbuf)
+        amp_a = math.sqrt(max(a, 0.0))
+        amp_b = math.sqrt(max(b, 0.0))
+        _interp_k(k_right, s, amp_a, grid, kbuf, 0, wbuf)
+        _interp_k(k_left, s, amp_b, grid, kbuf, 3, wbuf)
+        for m in range(3):
+            kbuf[2, m] = kbuf[2, m] / (2.0 * amp_a) if amp_a > 1e-150 else 0.0
+            kbuf[5, m] = kbuf[5, m] / (2.0 * amp_b) if amp_b > 1e-150 else 0.0
     f = 0.0
     for m in range(3):
         sign = 1.0 if m == 0 else -1.0
@@ -1034,7 +1056,7 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
 
 @numba.njit(cache=True)
 def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, n_polish, max_iter,
-                inner_iter, zeta_tol):  # fmt: skip
+                inner_iter, zeta_tol, n_extra):  # fmt: skip
     """Fast solution of (39) (see the module docstring). Returns ``(a, b, zeta, i, j, k)`` with
     ``(i, j, k)`` the best grid node."""
     n_z = right.shape[0]
@@ -1064,6 +1086,27 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
             pos -= 1
         best_c[pos] = c
         best_i[pos] = i
+    # plus the n_extra lowest other nodes: the profile is a minimum over basins, and a basin's
+    # own minimum can hide between nodes next to a node of a lower basin
+    cand = np.full(n_polish + n_extra, -1, dtype=np.int64)
+    n_cand = 0
+    for c in range(n_polish):
+        if math.isfinite(best_c[c]):
+            cand[n_cand] = best_i[c]
+            n_cand += 1
+    order = np.argsort(phi)
+    added = 0
+    for idx in range(n_z):
+        if added >= n_extra:
+            break
+        i = order[idx]
+        taken = False
+        for c in range(n_cand):
+            taken = taken or cand[c] == i
+        if not taken:
+            cand[n_cand] = i
+            n_cand += 1
+            added += 1
     lo = np.array([0.0, 0.0, grid[5]])
     hi = np.array([grid[4], grid[4], grid[6]])
     sq_w = np.sqrt(w)
@@ -1071,10 +1114,8 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
     f_best = np.inf
     p = np.empty(3)
     s_tol = zeta_tol * (s_nodes[n_z - 1] - s_nodes[0])
-    for c in range(n_polish):
-        if not math.isfinite(best_c[c]):
-            break
-        i = best_i[c]
+    for c in range(n_cand):
+        i = cand[c]
         p[0], p[1], p[2] = pa[i], pb[i], min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
         s_lo = s_nodes[max(i - 1, 0)]
         s_hi = s_nodes[min(i + 1, n_z - 1)]
@@ -1091,7 +1132,9 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
     return out
 
 
-def _defect_correction(ctx: _Context, tables: _FastTables, p, v, w, settings: AllocationSettings):
+def _defect_correction(
+    ctx: _Context, tables: _FastTables, p, v, w, settings: AllocationSettings, max_iter=None
+):
     """Remove the K-interpolation error of the polish (non-constant scaling only).
 
     Defect correction: with ``d(p) = u_true(p) - u_model(p)`` (true K at ``p`` minus the
@@ -1117,7 +1160,7 @@ def _defect_correction(ctx: _Context, tables: _FastTables, p, v, w, settings: Al
         defect = u_best - (r_buf / sq_w + v)
         q = best.copy()
         _polish(q, lo, hi, v - defect, sq_w, tables.coef, False, tables.k_right, tables.k_left, tables.grid,
-                settings.fast_max_iter, kbuf, wbuf, ws, ws_a, 1e-15)  # fmt: skip
+                max_iter or settings.fast_max_iter, kbuf, wbuf, ws, ws_a, 1e-15)  # fmt: skip
         u_q = true_u(q)
         f_q = float(np.dot(w, (u_q - v) ** 2))
         if not f_q < f_best:
@@ -1127,14 +1170,17 @@ def _defect_correction(ctx: _Context, tables: _FastTables, p, v, w, settings: Al
 
 
 def _solve_fast(ctx: _Context, v, w, settings: AllocationSettings, t_start) -> Allocation:
-    key = (settings.fast_n_zeta, settings.fast_n_amplitude)
+    if ctx.scaling is None:
+        key = (settings.fast_n_zeta, settings.fast_n_amplitude)
+    else:  # denser nodes: the polish interpolates K between them
+        key = (settings.fast_n_zeta_scaled, settings.fast_n_amplitude_scaled)
     tables = ctx._fast.get(key)
     if tables is None:
         tables = ctx._fast[key] = _FastTables(ctx, *key)
     out = _fast_solve(
         v, w, tables.right, tables.left, tables.a_nodes, tables.s_nodes, tables.coef, tables.unit,
         tables.k_right, tables.k_left, tables.grid, settings.fast_n_polish, settings.fast_max_iter,
-        settings.fast_inner_iter, settings.fast_zeta_tol,
+        settings.fast_inner_iter, settings.fast_zeta_tol, settings.fast_n_extra,
     )  # fmt: skip
     p = out[:3].copy()
     if not tables.unit:
@@ -1272,15 +1318,17 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
     2. The profile ``phi(zeta) = min over (gamma_AR^2, gamma_AL^2)`` at every zeta node: a 2-D
        bound-constrained damped Newton run to convergence from the node's best grid pair and,
        by continuation, from both neighbouring nodes' solutions.
-    3. Each of the ``n_polish`` lowest local minima of the profile is refined with SciPy's
+    3. Each of the ``n_polish`` lowest local minima of the profile, and each of its
+       ``n_polish`` lowest nodes, is refined with SciPy's
        bounded scalar minimiser (``minimize_scalar(method="bounded")``, ``xatol`` 1e-10 of the
        range) of ``phi`` over ``log zeta_f`` within one grid cell either side. The nesting is
        needed because the cost is badly scaled (``Q_w / Q_x ~ 900``, and the yaw input is ~60
        times the surge input): the valley of (39) is narrow and curved, and a 3-D local polish
        (L-BFGS-B, TNC, least squares) from a grid node often stops short of its floor, or at a
        spurious grid local minimum.
-    4. The best point is polished in 3-D (damped Newton, then SciPy's TNC with the true cost;
-       each step kept only if it lowers the cost).
+    4. The best point is polished in 3-D (damped Newton; with a scaling, defect correction with
+       the true K; then SciPy's TNC with the true cost; each step kept only if it lowers the
+       cost).
 
     For K = 1 the residuals are (11)-(13) in polynomial form (verified against
     ``averaged_fin_forces_array``); with a scaling, steps 2-4 use a bicubic interpolant of K on
@@ -1302,7 +1350,8 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
         zs = np.exp(np.linspace(math.log(ctx.zeta_min), math.log(ctx.zeta_max), settings.ref_n_zeta))
         zs[0], zs[-1] = ctx.zeta_min, ctx.zeta_max
         right, left, _, _ = ctx.fin_tables(amps, zs)
-        model = _FastTables(ctx, settings.ref_n_zeta, settings.ref_n_amplitude)
+        n_model = settings.ref_n_zeta if ctx.scaling is None else settings.ref_n_model_scaled
+        model = _FastTables(ctx, n_model, n_model)
         tables = ctx._fast[key] = (amps, zs, right, left, model)
     amps, zs, right, left, model = tables
     a_max = ctx.amp_max**2
@@ -1336,7 +1385,9 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
     is_min[:-1] &= phi[:-1] <= phi[1:]
     cand = np.flatnonzero(is_min)
     cand = cand[np.argsort(phi[cand], kind="stable")][: settings.ref_n_polish]
-    for i in cand:
+    # and the lowest nodes: a basin's own minimum can hide next to a node of a lower basin
+    lowest = np.argsort(phi, kind="stable")[: settings.ref_n_polish]
+    for i in dict.fromkeys(cand.tolist() + lowest.tolist()):
         start = np.array([pa[i], pb[i]])
         seen = {"f": np.inf, "p": None}
 
@@ -1354,6 +1405,9 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
         f = true_cost(p)
         if f < best_f:
             best_p, best_f = p.copy(), f
+    if not model.unit:
+        best_p = _defect_correction(ctx, model, best_p, v, w, settings, max_iter=200)
+        best_f = true_cost(best_p)
 
     # final polish with SciPy's TNC on the true cost (normalised variables)
     def to_x(p):
