@@ -70,6 +70,7 @@ __all__ = [
     "coasting_bias_without_fins",
     "design_grid",
     "experiment_rows",
+    "frame_velocity_mean",
     "fit_parameters",
     "identify",
     "main",
@@ -625,8 +626,8 @@ class _Problem:
     coast_t: list  # measured times per coasting record (s)
     coast_y: list  # measured poses (m, m, rad wrapped); rows with a pose only
     coast_x0: list  # initial-state guesses at the stop (observer)
-    turn_t: list  # window times per turning record
-    turn_mean: np.ndarray  # observed mean body velocity per experiment (n, 3)
+    turn_t: list  # (window times, measured-frame mask) per turning record
+    turn_mean: np.ndarray  # observed frame_velocity_mean per experiment (n, 3)
     turn_sem: np.ndarray  # its standard error (n, 3)
     sig: np.ndarray  # pose noise (m, m, rad)
 
@@ -645,21 +646,15 @@ def _problem(data, robot, rows, estimates, camera: CameraModel) -> _Problem:
         i0 = c.start
         x0 = np.concatenate([estimates.pose[i0], vel[i0]])
         s = e.turning
-        v = vel[s]
-        # per-beat means -> standard error of the window mean
-        beat_id = np.floor((t[s] - t[s][0]) / robot.period + 1e-9).astype(int)
-        per_beat = np.array([v[beat_id == b].mean(axis=0) for b in np.unique(beat_id)])
-        sem = (
-            per_beat.std(axis=0, ddof=1) / math.sqrt(len(per_beat))
-            if len(per_beat) > 1
-            else np.abs(v.mean(0))
-        )
+        valid = ~np.any(np.isnan(poses[s]), axis=1)
+        mean, per_beat = frame_velocity_mean(t[s], poses[s], robot.period)
+        sem = per_beat.std(axis=0, ddof=1) / math.sqrt(len(per_beat)) if len(per_beat) > 1 else np.abs(mean)
         exps.append(e)
         ct.append(t[c][ok])
         cy.append(poses[c][ok])
         cx0.append(x0)
-        tt.append(t[s])
-        tm.append(v.mean(axis=0))
+        tt.append((t[s], valid))
+        tm.append(mean)
         ts.append(sem)
     if not exps:
         raise ValueError("identify: no experiment with a coasting record")
@@ -679,12 +674,58 @@ def model_coasting(robot: RobotParams, exp: Experiment, state0, times) -> np.nda
     return tr.at(times)
 
 
-def model_turning_mean(robot: RobotParams, exp: Experiment, times) -> np.ndarray:
-    """Plant's mean body velocity (3,) over the sample ``times`` of the steady-turning window,
-    the experiment's beats simulated from rest at ``exp.t_start``."""
+def frame_velocity_mean(times, poses, period: float | None = None):
+    """Mean body-fixed velocity over a window, from consecutive camera frames.
+
+    Each pair of consecutive measured frames gives ``v = R(psi_mid)^T (P_{k+1} - P_k) / dt`` and
+    ``omega = (psi_{k+1} - psi_k) / dt`` (heading unwrapped, ``psi_mid`` the pair's mean); the
+    statistic is their mean over the pairs. The position noise nearly cancels in the sum (it
+    telescopes up to the slow rotation), so no observer is needed, and the same statistic of the
+    model's poses is compared with it in :func:`refine_parameters` (consistent by construction).
+
+    Returns
+    -------
+    mean : ndarray (3,)
+        m/s, m/s, rad/s.
+    per_beat : ndarray (beats, 3)
+        The same statistic per whole ``period`` (for the standard error); one row if ``period``
+        is None.
+    """
+    times = np.asarray(times, dtype=float)
+    poses = np.asarray(poses, dtype=float)
+    ok = ~np.any(np.isnan(poses), axis=1)
+    idx = np.flatnonzero(ok)
+    if len(idx) < 3:
+        raise ValueError("frame_velocity_mean: fewer than three measured frames in the window")
+    psi = np.unwrap(poses[idx, 2])
+    pairs = np.flatnonzero(np.diff(idx) == 1)  # consecutive frames both measured
+    if len(pairs) < 2:
+        raise ValueError("frame_velocity_mean: no consecutive measured frames in the window")
+    a, b = pairs, pairs + 1
+    dt = times[idx[b]] - times[idx[a]]
+    mid = 0.5 * (psi[a] + psi[b])
+    dx = poses[idx[b], 0] - poses[idx[a], 0]
+    dy = poses[idx[b], 1] - poses[idx[a], 1]
+    c, sn = np.cos(mid), np.sin(mid)
+    v = np.column_stack([(c * dx + sn * dy) / dt, (-sn * dx + c * dy) / dt, (psi[b] - psi[a]) / dt])
+    if period is None:
+        return v.mean(axis=0), v.mean(axis=0)[None, :]
+    beat = np.floor((times[idx[a]] - times[0]) / period + 1e-9).astype(int)
+    per_beat = np.array([v[beat == k].mean(axis=0) for k in np.unique(beat)])
+    return v.mean(axis=0), per_beat
+
+
+def model_turning_mean(robot: RobotParams, exp: Experiment, times, valid=None) -> np.ndarray:
+    """The plant's :func:`frame_velocity_mean` (3,) over the steady-turning window's sample
+    ``times`` (frames where ``valid`` is False are left out as in the data), the experiment's
+    beats simulated from rest at ``exp.t_start``."""
     pair = _single_fin_pair(robot, exp.side, exp.gamma_A, exp.zeta)
     tr = simulate_plant(robot, [pair] * exp.beats, np.zeros(6), t0=exp.t_start)
-    return tr.at(np.asarray(times, dtype=float))[:, 3:].mean(axis=0)
+    times = np.asarray(times, dtype=float)
+    poses = tr.at(times)[:, :3]
+    if valid is not None:
+        poses[~np.asarray(valid, dtype=bool)] = np.nan
+    return frame_velocity_mean(times, poses)[0]
 
 
 def _residual_blocks(params, prob: _Problem, robot: RobotParams):
@@ -696,7 +737,7 @@ def _residual_blocks(params, prob: _Problem, robot: RobotParams):
         res = (pred[:, :3] - prob.coast_y[i]) / prob.sig
         dpsi = (pred[:, 2] - prob.coast_y[i][:, 2] + math.pi) % (2 * math.pi) - math.pi
         res[:, 2] = dpsi / prob.sig[2]
-        mean = model_turning_mean(rob, e, prob.turn_t[i])
+        mean = model_turning_mean(rob, e, *prob.turn_t[i])
         blocks.append(np.concatenate([res.ravel(), (mean - prob.turn_mean[i]) / prob.turn_sem[i]]))
     return blocks
 
@@ -707,8 +748,9 @@ def refine_parameters(data, robot, rows, estimates, theta0, camera: CameraModel 
 
     Unknowns: ``theta = (C_D, C_L, C_M, lambda)`` and every coasting record's state at the stop
     (6 per experiment, nuisance). Residuals: the plant (stopped fins at ``gamma_0``) simulated
-    from that state against the measured poses (divided by the camera noise), and the plant's
-    steady-turning mean body velocity against the observed one (divided by its standard error
+    from that state against the measured poses (divided by the camera noise), and the
+    steady-turning mean body velocity (:func:`frame_velocity_mean` of the plant's poses at the
+    same frames) against the same statistic of the measured poses (divided by its standard error
     from the per-beat scatter). Starts from ``theta0`` (stage 1) and the observer's states.
 
     Returns
@@ -1007,7 +1049,9 @@ def plot_fit(result: IdentificationResult, data: dict, robot: RobotParams, truth
     ax.set_ylabel(r"$\omega_z$ (rad/s)")
     ax.legend()
     ax = axes[2]
-    pred = np.array([model_turning_mean(robot_id, ex, t) for ex, t in zip(exps, fit["turn_t"], strict=True)])
+    pred = np.array(
+        [model_turning_mean(robot_id, ex, *tv) for ex, tv in zip(exps, fit["turn_t"], strict=True)]
+    )
     obs = fit["turn_mean"]
     for j, (name, mk) in enumerate(
         ((r"$\bar v_{c_x}$", "o"), (r"$\bar v_{c_y}$", "s"), (r"$\bar\omega_z$", "^"))

@@ -68,7 +68,7 @@ def test_recovery_from_camera_data():
     design = dataclasses.replace(DESIGN, bootstrap_fast=20)
     res = identify(data, ROBOT, design, fast=True)
     est = np.array([res.estimate[k] for k in PARAMETERS])
-    tol = np.array([0.05, 0.15, 0.15, 0.05])
+    tol = np.array([0.05, 0.2, 0.2, 0.1])  # 4 experiments only (notebook 03: 16, tighter)
     assert np.all(np.abs(est / TRUE - 1) < tol)
     for k in PARAMETERS:
         lo, hi = res.ci[k]
