@@ -243,7 +243,7 @@ def test_scaled_problem_against_reference():
         ref = exhaustive_reference(v, ROBOT, scaling=scaling)
         _check_result(fast, v, scaling=scaling)
         _check_result(ref, v, scaling=scaling, solver="reference")
-        assert fast.cost <= ref.cost * (1.0 + REL_TOL) + 1e-8, (v, fast, ref)
+        assert fast.cost <= ref.cost * (1.0 + REL_TOL) + ABS_TOL, (v, fast, ref)
 
 
 # --- the paper's GA and the SciPy optimizer ----------------------------------------------------
@@ -290,3 +290,16 @@ def test_settings_replace_validation():
     s = AllocationSettings.paper()
     with pytest.raises(ParameterError, match="n_polish"):
         replace(s, fast_n_polish=0)
+
+
+def test_identified_scaling_against_reference():
+    """The project's identified K (data/scaling.toml; a kink at zeta = 1 from its |log zeta|
+    term): fast is never worse than the reference and reproduces fin_inputs with that K."""
+    from fishlab.scaling import default_scaling
+
+    scaling = default_scaling()
+    for v in random_targets(ROBOT, 24, seed=31, scaling=scaling):
+        fast = allocate(v, ROBOT, scaling=scaling)
+        ref = exhaustive_reference(v, ROBOT, scaling=scaling)
+        _check_result(fast, v, scaling=scaling)
+        assert fast.cost <= ref.cost * (1.0 + REL_TOL) + ABS_TOL, (v, fast, ref)
