@@ -24,7 +24,8 @@ Solvers
 
     1. A grid over ``(log zeta_f, gamma_AR^2, gamma_AL^2)`` from exact per-fin tables (the fins
        only share ``zeta_f``, so the 3-D grid costs two 2-D tables); for every zeta node its
-       best amplitude pair.
+       best amplitude pair. The node count is odd, so ``zeta_f = 1`` (no net thrust, ``h = 0``)
+       is a node: a narrow basin of large-amplitude solutions lies next to it.
     2. The profile ``phi(zeta) = min over (gamma_AR^2, gamma_AL^2)`` at every zeta node: a 2-D
        bound-constrained damped Newton (full Hessian) from the node's best pair and, by
        continuation, from both neighbouring nodes' solutions.
