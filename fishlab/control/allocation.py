@@ -103,6 +103,7 @@ _SCHEMA = {
         "n_extra": "fast_n_extra",
         "max_iter": "fast_max_iter",
         "inner_iter": "fast_inner_iter",
+        "profile_iter": "fast_profile_iter",
         "zeta_tol": "fast_zeta_tol",
         "n_correction": "fast_n_correction",
         "n_zeta_scaled": "fast_n_zeta_scaled",
@@ -121,7 +122,7 @@ _SOURCE = {name: (sec, key) for sec, keys in _SCHEMA.items() for key, name in ke
 _INTEGERS = {
     "ga_population_size": 4, "ga_generations": 1, "ga_seed": 0,
     "fast_n_zeta": 3, "fast_n_amplitude": 3, "fast_n_polish": 1, "fast_max_iter": 1,
-    "fast_inner_iter": 1, "fast_n_correction": 0, "fast_n_extra": 0,
+    "fast_inner_iter": 1, "fast_n_correction": 0, "fast_n_extra": 0, "fast_profile_iter": 1,
     "fast_n_zeta_scaled": 3, "fast_n_amplitude_scaled": 3,
     "ref_n_model_scaled": 3,
     "ref_n_zeta": 3, "ref_n_amplitude": 3, "ref_n_polish": 1,
@@ -159,6 +160,7 @@ class AllocationSettings:
     fast_n_extra: int
     fast_max_iter: int
     fast_inner_iter: int
+    fast_profile_iter: int
     fast_zeta_tol: float
     fast_n_correction: int
     fast_n_zeta_scaled: int
@@ -341,7 +343,13 @@ class _Context:
         returned beats (same function, same operations; the tests check equality).
         """
         amp_r, amp_l, zeta = self.clip(amp_r, amp_l, zeta)
-        u = self.inputs(amp_r, amp_l, zeta)[0]
+        if self.scaling is None:  # one call for both fins; the same sums as fin_inputs
+            fx, fy, tau = averaged_fin_forces_array(
+                self.gamma0, np.array([amp_r, amp_l]), self.period, zeta, self.robot
+            )
+            u = np.array([fx[0] + fx[1], fy[0] + -fy[1], tau[0] + -tau[1]])
+        else:
+            u = self.inputs(amp_r, amp_l, zeta)[0]
         u.setflags(write=False)
         cost = float(np.dot(w, (u - v) ** 2))
         return Allocation(amp_r, amp_l, zeta, cost, u, time.perf_counter() - t_start, solver)
@@ -985,31 +993,37 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
 
     The 3-D grid (two per-fin tables sharing zeta) gives, for each zeta node, its best
-    amplitude pair; from it, and from the neighbouring node's solution (continuation), a 2-D
+    amplitude pair; from it, and from the previous node's solution (continuation), a 2-D
     damped Newton in ``(a, b) = (gamma_AR^2, gamma_AL^2)`` finds the minimum. Fills ``phi``,
     ``pa``, ``pb`` and ``grid_best = (i, j, k, cost)`` of the best grid node.
     """
     n_z, n_a = right.shape[0], right.shape[1]
+    left_t = np.ascontiguousarray(left.transpose(0, 2, 1))
     sq_w = np.sqrt(w)
     q = ws[27]
     lo2 = ws[29]
     hi2 = ws[30]
     grid_best[3] = np.inf
+    row = np.empty(n_a)
     for i in range(n_z):
         c_best = np.inf
         j_best = 0
         k_best = 0
+        l0 = left_t[i, 0]
+        l1 = left_t[i, 1]
+        l2 = left_t[i, 2]
         for j in range(n_a):
             r0 = right[i, j, 0] - v[0]
             r1 = right[i, j, 1] - v[1]
             r2 = right[i, j, 2] - v[2]
-            for k in range(n_a):
-                e0 = r0 + left[i, k, 0]
-                e1 = r1 + left[i, k, 1]
-                e2 = r2 + left[i, k, 2]
-                c = w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2
-                if c < c_best:
-                    c_best, j_best, k_best = c, j, k
+            for k in range(n_a):  # branch-free, vectorisable
+                e0 = r0 + l0[k]
+                e1 = r1 + l1[k]
+                e2 = r2 + l2[k]
+                row[k] = w[0] * e0 * e0 + w[1] * e1 * e1 + w[2] * e2 * e2
+            k_min = np.argmin(row)
+            if row[k_min] < c_best:
+                c_best, j_best, k_best = row[k_min], j, k_min
         if c_best < grid_best[3]:
             grid_best[0], grid_best[1], grid_best[2], grid_best[3] = i, j_best, k_best, c_best
         z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
@@ -1042,22 +1056,11 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
             )
             if f < phi[i]:
                 phi[i], pa[i], pb[i] = f, q[0], q[1]
-    # backward continuation pass: a basin found at a high zeta may extend to lower ones
-    for i in range(n_z - 2, -1, -1):
-        z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
-        lo2[0], lo2[1], lo2[2] = 0.0, 0.0, z
-        hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
-        q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
-        f = _polish(
-            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-8
-        )
-        if f < phi[i]:
-            phi[i], pa[i], pb[i] = f, q[0], q[1]
 
 
 @numba.njit(cache=True)
 def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, n_polish, max_iter,
-                inner_iter, zeta_tol, n_extra):  # fmt: skip
+                inner_iter, zeta_tol, n_extra, profile_iter):  # fmt: skip
     """Fast solution of (39) (see the module docstring). Returns ``(a, b, zeta, i, j, k)`` with
     ``(i, j, k)`` the best grid node."""
     n_z = right.shape[0]
@@ -1069,7 +1072,7 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
     pa = np.empty(n_z)
     pb = np.empty(n_z)
     grid_best = np.empty(4)
-    _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, inner_iter,
+    _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, profile_iter,
                   kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best)  # fmt: skip
     # the n_polish lowest local minima of the profile (a plateau counts once)
     best_c = np.full(n_polish, np.inf)
@@ -1181,7 +1184,7 @@ def _solve_fast(ctx: _Context, v, w, settings: AllocationSettings, t_start) -> A
     out = _fast_solve(
         v, w, tables.right, tables.left, tables.a_nodes, tables.s_nodes, tables.coef, tables.unit,
         tables.k_right, tables.k_left, tables.grid, settings.fast_n_polish, settings.fast_max_iter,
-        settings.fast_inner_iter, settings.fast_zeta_tol, settings.fast_n_extra,
+        settings.fast_inner_iter, settings.fast_zeta_tol, settings.fast_n_extra, settings.fast_profile_iter,
     )  # fmt: skip
     p = out[:3].copy()
     if not tables.unit:
