@@ -91,7 +91,7 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     """
     import nbformat
     from nbclient import NotebookClient
-    from nbclient.exceptions import CellExecutionError
+    from nbclient.exceptions import CellExecutionError, DeadKernelError
     from tqdm.auto import tqdm
 
     results = Path(results) if results else DATA_DIR.parent / "results"
@@ -105,16 +105,25 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     bar = tqdm(todo, desc="notebooks", unit="nb")
     for path in bar:
         bar.set_postfix_str(path.name)
-        nb = nbformat.read(path, as_version=4)
-        client = NotebookClient(
-            nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(NOTEBOOK_DIR)}}
-        )
         start = time.perf_counter()
-        try:
-            client.execute()
-        except CellExecutionError as exc:
-            nbformat.write(nb, results / "notebooks" / path.name)
-            raise RuntimeError(f"{path.name} failed:\n{exc}") from None
+        for attempt in (1, 2):
+            nb = nbformat.read(path, as_version=4)
+            client = NotebookClient(
+                nb,
+                timeout=timeout,
+                kernel_name="python3",
+                resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
+            )
+            try:
+                client.execute()
+                break
+            except CellExecutionError as exc:
+                nbformat.write(nb, results / "notebooks" / path.name)
+                raise RuntimeError(f"{path.name} failed:\n{exc}") from None
+            except DeadKernelError as exc:  # the kernel process itself died (not a failing cell)
+                if attempt == 2:
+                    raise RuntimeError(f"{path.name}: the kernel died twice ({exc})") from None
+                bar.write(f"{path.name}: the kernel died ({exc}); starting it again")
         timings[path.name] = time.perf_counter() - start
         nbformat.write(nb, results / "notebooks" / path.name)
     return write_summary(results, timings)
