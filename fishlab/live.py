@@ -383,6 +383,7 @@ class Session:
         neutral_since = None
         reacquire = False
         command = (0.0, 0.0, 1.0, 0.0)  # gamma_AR, gamma_AL, zeta, solve_time in force
+        self._beat_start = math.nan  # session time the fin beats in force started (NaN: fins still)
         frame_index = 0
         while True:
             t = frame_index * frame_dt if not self.realtime else clock.now() - t0
@@ -409,6 +410,7 @@ class Session:
                     self._deliver()
                     neutral_since = t
                     command = (0.0, 0.0, 1.0, 0.0)
+                    self._beat_start = math.nan
                     reacquire = True
             else:
                 measured = (pose.x, pose.y, pose.psi)
@@ -435,6 +437,7 @@ class Session:
                     result.sent += 1
                     self._deliver()
                     command = (cmd.gamma_AR, cmd.gamma_AL, cmd.zeta, cmd.solve_time)
+                    self._beat_start = t  # the robot restarts its beat on receipt (fishlab.emulator)
                     flags |= FLAGS["new_command"]
                     if plot is not None:
                         plot.update(result)
@@ -472,7 +475,8 @@ class Session:
                    "X_est": state[0], "Y_est": state[1], "psi_est": state[2], "vx_est": state[3],
                    "vy_est": state[4], "wz_est": state[5], "X_ref": refpose[0], "Y_ref": refpose[1],
                    "psi_ref": refpose[2], "gamma_AR": command[0], "gamma_AL": command[1],
-                   "zeta": command[2], "solve_time": command[3], "flags": flags}  # fmt: skip
+                   "zeta": command[2], "solve_time": command[3], "flags": flags,
+                   "beat_time": (t - self._beat_start) % self.robot.period}  # fmt: skip
             session_log.append(row)
 
     # --- background use with a stop button -------------------------------------------------

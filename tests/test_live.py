@@ -55,6 +55,10 @@ def test_session_runs_logs_every_frame_and_stops_fins(baseline):
     np.testing.assert_allclose(data["t"], result.t)
     assert header["mode"] == "emulator" and header["controller"] == "PID"
     assert not np.any(np.isnan(data["X_est"]))
+    moving = ~np.isnan(data["beat_time"])  # NaN until the first command (fins still)
+    assert moving.sum() > 0.8 * n and np.all(
+        (data["beat_time"][moving] >= 0) & (data["beat_time"][moving] < 1)
+    )
     # one command per t_s once the observer has warmed up (the first sample at t = 0 has none)
     assert np.sum((data["flags"] & FLAGS["new_command"]) > 0) == result.sent == 8
     # the last thing the robot did: a stop (sent when the session closed its link)
