@@ -989,7 +989,7 @@ def _nested(
 
 @numba.njit(cache=True)
 def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, inner_iter,
-                  kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best):  # fmt: skip
+                  kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best, backward):  # fmt: skip
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
 
     The 3-D grid (two per-fin tables sharing zeta) gives, for each zeta node, its best
@@ -1056,6 +1056,20 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
             )
             if f < phi[i]:
                 phi[i], pa[i], pb[i] = f, q[0], q[1]
+    # backward continuation pass (``backward``; the fast solver uses it with a scaling only,
+    # whose landscape has more basins): a basin found at a high zeta may extend to lower ones
+    if not backward:
+        return
+    for i in range(n_z - 2, -1, -1):
+        z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
+        lo2[0], lo2[1], lo2[2] = 0.0, 0.0, z
+        hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
+        q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
+        f = _polish(
+            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-8
+        )
+        if f < phi[i]:
+            phi[i], pa[i], pb[i] = f, q[0], q[1]
 
 
 @numba.njit(cache=True)
@@ -1073,7 +1087,7 @@ def _fast_solve(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left
     pb = np.empty(n_z)
     grid_best = np.empty(4)
     _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_left, grid, profile_iter,
-                  kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best)  # fmt: skip
+                  kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best, not unit)  # fmt: skip
     # the n_polish lowest local minima of the profile (a plateau counts once)
     best_c = np.full(n_polish, np.inf)
     best_i = np.zeros(n_polish, dtype=np.int64)
@@ -1375,7 +1389,7 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
     n_z = len(zs)
     phi, pa, pb, grid_best = np.empty(n_z), np.empty(n_z), np.empty(n_z), np.empty(4)
     _zeta_profile(v, w, right, left, amps**2, s_nodes, model.coef, model.unit, model.k_right, model.k_left,
-                  model.grid, 200, kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best)  # fmt: skip
+                  model.grid, 200, kbuf, wbuf, ws, ws_a, phi, pa, pb, grid_best, True)  # fmt: skip
 
     def true_cost(p):
         u = ctx.inputs(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2])[0]
