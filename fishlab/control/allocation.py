@@ -1029,11 +1029,12 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
         z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
         lo2[0], lo2[1], lo2[2] = 0.0, 0.0, z
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
-        q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
-        f = _polish(
-            q, lo2, hi2, v, sq_w, coef, unit, k_right, k_left, grid, inner_iter, kbuf, wbuf, ws, ws_a, 1e-8
-        )
-        phi[i], pa[i], pb[i] = f, q[0], q[1]
+        # continuation from the previous node's solution, and a fresh start from this node's
+        # best grid pair unless that lies within two grid cells of the continued start (the
+        # same basin)
+        da = 2.0 * (a_nodes[1] - a_nodes[0])
+        phi[i] = np.inf
+        fresh = i == 0 or abs(a_nodes[j_best] - pa[i - 1]) > da or abs(a_nodes[k_best] - pb[i - 1]) > da
         if i > 0:
             q[0], q[1], q[2] = pa[i - 1], pb[i - 1], z
             f = _polish(
@@ -1052,7 +1053,28 @@ def _zeta_profile(v, w, right, left, a_nodes, s_nodes, coef, unit, k_right, k_le
                 wbuf,
                 ws,
                 ws_a,
-                1e-10,
+                1e-8,
+            )
+            phi[i], pa[i], pb[i] = f, q[0], q[1]
+        if fresh:
+            q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
+            f = _polish(
+                q,
+                lo2,
+                hi2,
+                v,
+                sq_w,
+                coef,
+                unit,
+                k_right,
+                k_left,
+                grid,
+                inner_iter,
+                kbuf,
+                wbuf,
+                ws,
+                ws_a,
+                1e-8,
             )
             if f < phi[i]:
                 phi[i], pa[i], pb[i] = f, q[0], q[1]
