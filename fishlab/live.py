@@ -40,7 +40,7 @@ import numpy as np
 
 from fishlab.params import DATA_DIR, RobotParams, data_path, load_toml_table
 
-__all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "stopping_distance"]
+__all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "live_scores", "stopping_distance"]
 
 _SCHEMA = {
     "timing": {"sample_time": "sample_time", "frame_rate": "frame_rate"},
@@ -152,8 +152,20 @@ class SessionResult:
         )
 
 
-def _wrap(angle: float) -> float:
-    return math.atan2(math.sin(angle), math.cos(angle))
+def live_scores(result: SessionResult) -> dict[str, float]:
+    """Tracking scores of a session on the true trajectory (emulator only): position error mean
+    and max (m), heading error mean (deg, wrapped), as in Figs. 5-7."""
+    a = result.arrays()
+    if "true_state" not in a or len(a["t"]) == 0:
+        raise ValueError("live_scores: needs an emulator session with at least one frame")
+    true, ref = a["true_state"], a["reference"]
+    position = np.hypot(true[:, 0] - ref[:, 0], true[:, 1] - ref[:, 1])
+    heading = np.degrees(np.abs(np.angle(np.exp(1j * (true[:, 2] - ref[:, 2])))))
+    return {
+        "position_mean": float(position.mean()),
+        "position_max": float(position.max()),
+        "heading_mean": float(heading.mean()),
+    }
 
 
 class Session:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -115,7 +116,9 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
                 resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
             )
             try:
-                client.execute()
+                # the kernel gets its own stdin: an inherited invalid one can deadlock Popen
+                # (jupyter_client.launcher), e.g. when reproduce runs detached without a terminal
+                client.execute(stdin=subprocess.DEVNULL)
                 break
             except CellExecutionError as exc:
                 nbformat.write(nb, results / "notebooks" / path.name)

@@ -175,3 +175,12 @@ def test_simulated_sessions_are_deterministic(tmp_path):
     a["commands"], b["commands"] = a["commands"][:, :3], b["commands"][:, :3]  # not the wall-clock solve time
     for key in a:
         np.testing.assert_array_equal(a[key], b[key])
+
+
+def test_live_scores(baseline):
+    from fishlab.live import live_scores
+
+    _, result = baseline
+    scores = live_scores(result)
+    assert 0 <= scores["position_mean"] <= scores["position_max"] < 0.2
+    assert 0 <= scores["heading_mean"] < 180
