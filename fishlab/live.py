@@ -43,7 +43,7 @@ from fishlab.params import DATA_DIR, RobotParams, data_path, load_toml_table
 __all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "live_scores", "stopping_distance"]
 
 _SCHEMA = {
-    "timing": {"sample_time": "sample_time", "frame_rate": "frame_rate"},
+    "timing": {"sample_time": "sample_time"},
     "failsafe": {
         "missing_neutral": "missing_neutral",
         "missing_stop": "missing_stop",
@@ -56,7 +56,8 @@ _SCHEMA = {
 
 @dataclass(frozen=True)
 class LiveConfig:
-    """Session timing and failsafe settings (``data/live.toml``); all in s, Hz, m/s, m."""
+    """Session timing and failsafe settings (``data/live.toml``; the frame rate from
+    ``data/observer.toml``); all in s, Hz, m/s, m."""
 
     sample_time: float
     frame_rate: float
@@ -78,8 +79,12 @@ class LiveConfig:
 
     @classmethod
     def from_toml(cls, path) -> LiveConfig:
-        """Load and validate a file laid out like ``data/live.toml``."""
-        return cls(**load_toml_table(Path(path), _SCHEMA), source=str(path))
+        """Load and validate a file laid out like ``data/live.toml``; the frame rate is the
+        camera's (``[camera] frame_rate`` of ``data/observer.toml``, its one source)."""
+        from fishlab.observer import CameraModel
+
+        values = load_toml_table(Path(path), _SCHEMA)
+        return cls(**values, frame_rate=CameraModel.default().frame_rate, source=str(path))
 
     @classmethod
     def default(cls) -> LiveConfig:

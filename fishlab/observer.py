@@ -64,10 +64,7 @@ _OBSERVER_SCHEMA = {
     },
     "camera": {
         "frame_rate": "frame_rate",
-        "image_width_px": "image_width_px",
-        "tank_length": "tank_length",
         "marker_noise_px": "marker_noise_px",
-        "marker_separation": "marker_separation",
         "dropout_probability": "dropout_probability",
     },
 }
@@ -123,7 +120,8 @@ class ObserverParams:
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Overhead-camera measurement model (``[camera]`` of ``data/observer.toml``).
+    """Overhead-camera measurement model (``[camera]`` of ``data/observer.toml`` with the
+    geometry of ``data/camera.toml``).
 
     The pose is the mean of two marker centroids (position) and the direction from the posterior
     to the anterior marker (heading), as in section IV. Each centroid has independent Gaussian
@@ -160,12 +158,23 @@ class CameraModel:
             )
 
     @classmethod
-    def default(cls, path=None) -> CameraModel:
-        """Load ``data/observer.toml`` (or ``path``)."""
+    def default(cls, path=None, camera_path=None) -> CameraModel:
+        """Load ``[camera]`` of ``data/observer.toml`` (or ``path``): frame rate, marker noise and
+        dropout; the image width, the tank length and the marker separation come from the camera
+        file (``data/camera.toml`` or ``camera_path``, :func:`fishlab.vision.load_camera_file`),
+        their one source."""
+        from fishlab.vision import load_camera_file
+
         values, source = _load(path)
-        keys = ("frame_rate", "image_width_px", "tank_length", "marker_noise_px", "marker_separation",
-                "dropout_probability")  # fmt: skip
-        return cls(**{k: values[k] for k in keys}, source=source)
+        calibration, spec = load_camera_file(camera_path)
+        keys = ("frame_rate", "marker_noise_px", "dropout_probability")
+        return cls(
+            **{k: values[k] for k in keys},
+            image_width_px=float(calibration.image_size[0]),
+            tank_length=float(calibration.tank_size[0]),
+            marker_separation=float(spec.separation),
+            source=f"{source} + {calibration.source}",
+        )
 
     def with_values(self, **changes) -> CameraModel:
         """A copy with some fields changed (validated again)."""
