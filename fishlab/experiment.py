@@ -20,7 +20,7 @@ __all__ = ["ExperimentConfig", "experiment_config", "PAPER_SEGMENT_COUNT"]
 PAPER_SEGMENT_COUNT = 5
 
 _SCHEMA: dict[str, dict[str, str]] = {
-    "tank": {"length": "tank_length", "width": "tank_width", "margin": "tank_margin"},
+    "tank": {"margin": "tank_margin"},
     "paper_reference": {
         "start_x": "paper_start_x",
         "start_y": "paper_start_y",
@@ -55,6 +55,11 @@ _SCHEMA: dict[str, dict[str, str]] = {
 }
 _DEGREES = ("paper_psi0", "init_heading_std")
 _SOURCE = {name: (sec, key) for sec, keys in _SCHEMA.items() for key, name in keys.items()}
+# the tank's size has one source, the camera file (data/camera.toml, [tank])
+_SOURCE |= {
+    "tank_length": ("tank", "length (data/camera.toml)"),
+    "tank_width": ("tank", "width (data/camera.toml)"),
+}
 _POSITIVE = (
     "tank_length", "tank_width", "duration", "circle_radius", "circle_speed", "circle_laps",
     "eight_radius", "eight_speed", "mower_lane_length", "mower_lane_spacing", "mower_lanes",
@@ -160,10 +165,14 @@ class ExperimentConfig:
 
     @classmethod
     def from_toml(cls, path) -> ExperimentConfig:
-        """Load and validate a file laid out like ``data/experiment.toml``."""
+        """Load and validate a file laid out like ``data/experiment.toml``; the tank's length and
+        width come from ``data/camera.toml`` (``[tank]``), their one source."""
+        from fishlab.vision import load_camera_file
+
         values = load_toml_table(Path(path), _SCHEMA)
         for name in _DEGREES:
             values[name] = math.radians(values[name])
+        values["tank_length"], values["tank_width"] = load_camera_file()[0].tank_size
         return cls(**values, source=str(path))
 
     @property

@@ -43,7 +43,6 @@ from fishlab.params import DATA_DIR, RobotParams, data_path, load_toml_table
 __all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "live_scores", "stopping_distance"]
 
 _SCHEMA = {
-    "timing": {"sample_time": "sample_time"},
     "failsafe": {
         "missing_neutral": "missing_neutral",
         "missing_stop": "missing_stop",
@@ -56,8 +55,8 @@ _SCHEMA = {
 
 @dataclass(frozen=True)
 class LiveConfig:
-    """Session timing and failsafe settings (``data/live.toml``; the frame rate from
-    ``data/observer.toml``); all in s, Hz, m/s, m."""
+    """Session failsafe settings (``data/live.toml``), with ``t_s`` from ``data/experiment.toml``
+    and the frame rate from ``data/observer.toml``; all in s, Hz, m/s, m."""
 
     sample_time: float
     frame_rate: float
@@ -79,12 +78,19 @@ class LiveConfig:
 
     @classmethod
     def from_toml(cls, path) -> LiveConfig:
-        """Load and validate a file laid out like ``data/live.toml``; the frame rate is the
-        camera's (``[camera] frame_rate`` of ``data/observer.toml``, its one source)."""
+        """Load and validate a file laid out like ``data/live.toml``; ``t_s`` is the experiment's
+        (``[timing] control_period`` of ``data/experiment.toml``) and the frame rate the camera's
+        (``[camera] frame_rate`` of ``data/observer.toml``), their one sources."""
+        from fishlab.experiment import experiment_config
         from fishlab.observer import CameraModel
 
         values = load_toml_table(Path(path), _SCHEMA)
-        return cls(**values, frame_rate=CameraModel.default().frame_rate, source=str(path))
+        return cls(
+            **values,
+            sample_time=experiment_config().control_period,
+            frame_rate=CameraModel.default().frame_rate,
+            source=str(path),
+        )
 
     @classmethod
     def default(cls) -> LiveConfig:
