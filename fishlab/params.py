@@ -19,6 +19,7 @@ __all__ = [
     "RobotParams",
     "data_path",
     "load_toml_table",
+    "read_toml_strict",
 ]
 
 #: The repository's ``data/`` folder, found from the package's own location (the package is
@@ -39,8 +40,69 @@ def _is_number(value) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
 
+def read_toml_strict(path: Path, kinds: dict[str, dict[str, type]]) -> dict:
+    """Read a TOML file whose sections and keys must match ``kinds`` exactly.
+
+    Parameters
+    ----------
+    path : Path
+        The TOML file.
+    kinds : dict
+        ``{section: {key: type}}``; ``float`` accepts any number (not a bool), other types
+        (``int``, ``str``, ``list``) are checked with ``isinstance``. Every key must be present,
+        no other section or key may appear.
+
+    Returns
+    -------
+    dict
+        The parsed file.
+
+    Raises
+    ------
+    ParameterError
+        On a missing or unknown section or key, or a value of the wrong type, naming file and key.
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    for section in raw:
+        if section not in kinds:
+            raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(kinds)})")
+    for section, keys in kinds.items():
+        if section not in raw:
+            raise ParameterError(f"{path}: missing section [{section}]")
+        table = raw[section]
+        if not isinstance(table, dict):
+            raise ParameterError(f"{path}: [{section}] must be a table")
+        for key in table:
+            if key not in keys:
+                raise ParameterError(
+                    f"{path}: [{section}] unknown key '{key}' (expected one of {sorted(keys)})"
+                )
+        for key, kind in keys.items():
+            if key not in table:
+                raise ParameterError(f"{path}: [{section}] missing key '{key}'")
+            value = table[key]
+            if kind is float:
+                ok = _is_number(value)
+            else:
+                ok = isinstance(value, kind) and not isinstance(value, bool)
+            if not ok:
+                expected = "a number" if kind is float else kind.__name__
+                raise ParameterError(
+                    f"{path}: [{section}] {key} = {value!r} has type {type(value).__name__}, "
+                    f"expected {expected}"
+                )
+    return raw
+
+
 def load_toml_table(path: Path, schema: dict[str, dict[str, str]]) -> dict[str, float]:
-    """Read a TOML file whose sections and keys must match ``schema`` exactly.
+    """Read a TOML file of numbers whose sections and keys must match ``schema`` exactly.
 
     Parameters
     ----------
@@ -48,7 +110,7 @@ def load_toml_table(path: Path, schema: dict[str, dict[str, str]]) -> dict[str, 
         The TOML file.
     schema : dict
         ``{section: {key: field_name}}``; every key must be present and numeric, no other key
-        may appear.
+        may appear (see :func:`read_toml_strict`).
 
     Returns
     -------
@@ -60,40 +122,8 @@ def load_toml_table(path: Path, schema: dict[str, dict[str, str]]) -> dict[str, 
     ParameterError
         On a missing or unknown section or key, or a non-numeric value, naming file and key.
     """
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            raw = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-    out: dict[str, float] = {}
-    for section in raw:
-        if section not in schema:
-            raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(schema)})")
-    for section, keys in schema.items():
-        if section not in raw:
-            raise ParameterError(f"{path}: missing section [{section}]")
-        table = raw[section]
-        if not isinstance(table, dict):
-            raise ParameterError(f"{path}: [{section}] must be a table")
-        for key in table:
-            if key not in keys:
-                raise ParameterError(
-                    f"{path}: [{section}] unknown key '{key}' (expected one of {sorted(keys)})"
-                )
-        for key, name in keys.items():
-            if key not in table:
-                raise ParameterError(f"{path}: [{section}] missing key '{key}'")
-            value = table[key]
-            if not _is_number(value):
-                raise ParameterError(
-                    f"{path}: [{section}] {key} = {value!r} has type {type(value).__name__}, "
-                    "expected a number"
-                )
-            out[name] = float(value)
-    return out
+    raw = read_toml_strict(path, {sec: dict.fromkeys(keys, float) for sec, keys in schema.items()})
+    return {name: float(raw[sec][key]) for sec, keys in schema.items() for key, name in keys.items()}
 
 
 # TOML (section, key) -> dataclass field; angles in degrees are converted after reading.

@@ -47,7 +47,6 @@ import functools
 import hashlib
 import math
 import subprocess
-import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +56,7 @@ from scipy.optimize import root
 
 from fishlab.fins import averaged_fin_forces, side_sign
 from fishlab.model import BeatPair, Trajectory, body_terms, fin_inputs, simulate_averaged, simulate_plant
-from fishlab.params import DATA_DIR, FinBeat, ParameterError, RobotParams, data_path
+from fishlab.params import DATA_DIR, FinBeat, ParameterError, RobotParams, data_path, read_toml_strict
 
 __all__ = [
     "SCALING_FILE",
@@ -956,40 +955,7 @@ def scaling_toml(
 
 
 def _load_raw(path: Path) -> dict:
-    try:
-        with Path(path).open("rb") as fh:
-            raw = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-    for section in raw:
-        if section not in _SCHEMA:
-            raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(_SCHEMA)})")
-    for section, keys in _SCHEMA.items():
-        if section not in raw or not isinstance(raw[section], dict):
-            raise ParameterError(f"{path}: missing section [{section}]")
-        table = raw[section]
-        for key in table:
-            if key not in keys:
-                raise ParameterError(
-                    f"{path}: [{section}] unknown key '{key}' (expected one of {sorted(keys)})"
-                )
-        for key, kind in keys.items():
-            if key not in table:
-                raise ParameterError(f"{path}: [{section}] missing key '{key}'")
-            value = table[key]
-            ok = (
-                isinstance(value, int | float) and not isinstance(value, bool)
-                if kind is float
-                else isinstance(value, kind) and not isinstance(value, bool)
-            )
-            if not ok:
-                raise ParameterError(
-                    f"{path}: [{section}] {key} = {value!r} has type {type(value).__name__}, "
-                    f"expected {kind.__name__}"
-                )
-    return raw
+    return read_toml_strict(path, _SCHEMA)
 
 
 def load_scaling(path=None) -> IdentifiedScaling:

@@ -57,7 +57,7 @@ def _broken(tmp_path, old, new):
         ("[validity]", "[validty]", r"unknown section \[validty\]"),
         ("zeta_max = 3.5\n", "zeta_max = 3.5\nzeta_mid = 1.0\n", r"\[validity\] unknown key 'zeta_mid'"),
         ("period = 1.0\n", "", r"\[validity\] missing key 'period'"),
-        ("period = 1.0\n", 'period = "1 s"\n', r"\[validity\] period .* expected float"),
+        ("period = 1.0\n", 'period = "1 s"\n', r"\[validity\] period .* expected a number"),
         ("period = 1.0\n", "period = -1.0\n", r"\[validity\] period"),
         ('features = ["1", "x"', 'features = ["x", "1"', r"\[model\] features"),
         ("K_m = [", "K_m = [nan, ", r"\[coefficients\] K_m"),
