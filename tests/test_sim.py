@@ -1,6 +1,5 @@
 """Closed-loop simulator: timing, measurement chain, metrics, experiments (with test controllers)."""
 
-import importlib.util
 import math
 
 import numpy as np
@@ -207,17 +206,8 @@ def test_bad_arguments_raise(kwargs, match):
 
 
 # --- the real controllers and measurement chains (when present) -----------------------------------
-def _has(module, name=None):
-    if importlib.util.find_spec(module) is None:
-        return False
-    return name is None or hasattr(importlib.import_module(module), name)
-
-
 @pytest.mark.parametrize("name", ["backstepping", "pid"])
 def test_real_controllers_run_within_bounds(name):
-    cls = {"backstepping": "Backstepping", "pid": "PID"}[name]
-    if not _has("fishlab.control", cls):
-        pytest.skip(f"fishlab.control.{cls} not available")
     tr = run_trial(name, duration=15.0, seed=1)
     m = tr.metrics()
     assert all(math.isfinite(v) for v in m.values())
@@ -227,8 +217,6 @@ def test_real_controllers_run_within_bounds(name):
 
 
 def test_rendered_frames_measurement():
-    if not (_has("fishlab.camera", "SyntheticCamera") and _has("fishlab.vision", "MarkerTracker")):
-        pytest.skip("fishlab.camera / fishlab.vision not available")
     tr = run_trial(Const(), duration=0.5, initial_state=X0, measurement="frames")
     ok = ~np.isnan(tr.measured[:, 0])
     assert ok.mean() > 0.9
