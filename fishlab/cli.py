@@ -1,4 +1,4 @@
-"""The ``fishlab`` command line: ``fishlab reproduce``, ``fishlab table1``, ``fishlab simulate``."""
+"""The ``fishlab`` command line: ``reproduce``, ``table1``, ``simulate``, ``trial``, ``emulate``, ``live``."""
 
 from __future__ import annotations
 
@@ -100,6 +100,21 @@ def _emulate(args) -> int:
     return 0
 
 
+def _trial(args) -> int:
+    """One closed-loop trial of the section IV-B experiment; prints the metrics of Figs. 5-8."""
+    from fishlab.params import RobotParams
+    from fishlab.sim import run_trial
+
+    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    start = time.perf_counter()
+    trial = run_trial(args.controller, seed=args.seed, duration=args.duration, robot=robot)
+    elapsed = time.perf_counter() - start
+    for key, value in trial.metrics().items():
+        print(f"{key:28s} {value:.6g}")
+    print(f"{args.controller} trial (seed {args.seed}) simulated in {elapsed:.2f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fishlab`` command."""
     parser = argparse.ArgumentParser(prog="fishlab", description=__doc__)
@@ -121,6 +136,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zeta", type=float, default=3.0, help="power-to-recovery ratio (both fins)")
     p.add_argument("--duration", type=float, default=60.0, help="seconds")
     p.set_defaults(func=_simulate)
+
+    p = sub.add_parser("trial", help="one closed-loop trial of the paper's experiment (section IV-B)")
+    p.add_argument("controller", choices=("backstepping", "pid"))
+    p.add_argument("--seed", type=int, default=0, help="initial condition and camera noise seed")
+    p.add_argument("--duration", type=float, default=None, help="s (default: data/experiment.toml)")
+    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    p.set_defaults(func=_trial)
 
     p = sub.add_parser("emulate", help="a virtual robot behind a pseudo-terminal (prints the port)")
     p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
