@@ -10,6 +10,13 @@ import time
 __all__ = ["build_parser", "main"]
 
 
+def _robot(args):
+    """The robot of ``--robot FILE``, or Table I (``data/robot.toml``)."""
+    from fishlab.params import RobotParams
+
+    return RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+
+
 def _reproduce(args) -> int:
     from fishlab.reproduce import reproduce
 
@@ -21,10 +28,9 @@ def _reproduce(args) -> int:
 
 
 def _table1(args) -> int:
-    from fishlab.params import RobotParams
     from fishlab.reproduce import table1_markdown
 
-    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    robot = _robot(args)
     print(table1_markdown(robot))
     return 0
 
@@ -32,9 +38,8 @@ def _table1(args) -> int:
 def _simulate(args) -> int:
     """Open-loop plant run for fixed fin beats; prints the final state and the run time."""
     from fishlab.model import BeatPair, simulate_plant
-    from fishlab.params import RobotParams
 
-    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    robot = _robot(args)
     right = robot.beat(math.radians(args.amp_right_deg), args.zeta)
     left = robot.beat(math.radians(args.amp_left_deg), args.zeta)
     for beat, name in ((right, "--amp-right-deg"), (left, "--amp-left-deg")):
@@ -75,9 +80,8 @@ def _live(args) -> int:
 def _emulate(args) -> int:
     """A virtual robot on a pseudo-terminal: prints the port, serves it until Ctrl-C (or --duration)."""
     from fishlab.emulator import RealClock, RobotEmulator
-    from fishlab.params import RobotParams
 
-    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    robot = _robot(args)
     state0 = [args.x, args.y, math.radians(args.psi_deg), 0.0, 0.0, 0.0]
     with RobotEmulator(robot, RealClock(), state0=state0).start() as emu:
         print(f"robot emulator on {emu.port}", flush=True)
@@ -102,10 +106,9 @@ def _emulate(args) -> int:
 
 def _trial(args) -> int:
     """One closed-loop trial of the section IV-B experiment; prints the metrics of Figs. 5-8."""
-    from fishlab.params import RobotParams
     from fishlab.sim import run_trial
 
-    robot = RobotParams.from_toml(args.robot) if args.robot else RobotParams.paper()
+    robot = _robot(args)
     start = time.perf_counter()
     trial = run_trial(args.controller, seed=args.seed, duration=args.duration, robot=robot)
     elapsed = time.perf_counter() - start
