@@ -360,8 +360,10 @@ def test_tie_break_off_returns_the_minimiser(targets):
         plain = allocate(v, ROBOT, tie_break=False)
         tied = allocate(v, ROBOT)
         assert plain.min_cost == plain.cost
-        assert tied.min_cost == plain.cost  # the same minimisation first
-        assert plain.cost <= tied.cost <= _band(plain.cost)
+        # the same minimisation first (its cost from the polynomial form of (11)-(13): to rounding)
+        assert tied.min_cost == pytest.approx(plain.cost, rel=1e-12, abs=1e-20)
+        assert tied.cost <= _band(tied.min_cost)
+        assert plain.cost <= tied.cost * (1.0 + 1e-12) + 1e-20
         assert _amp2(tied) <= _amp2(plain)
 
 
@@ -406,3 +408,25 @@ def test_tie_break_settings_are_validated(tmp_path):
     assert off.tie_rel_tol == 0.0
     with pytest.raises(ParameterError, match="abs_tol"):
         replace(s, tie_abs_tol=-1e-9)
+
+
+def test_identified_scaling_is_evaluated_in_closed_form():
+    """The fast solver's model of (39) with the identified K (kernels.K_POLY) equals fin_inputs
+    with that K to rounding, so it needs no defect correction."""
+    from fishlab.control.allocation import fast, kernels, problem
+    from fishlab.scaling import default_scaling
+
+    scaling = default_scaling()
+    settings = AllocationSettings.paper()
+    ctx = problem.problem_context(ROBOT, scaling, ROBOT.gamma0, ROBOT.period)
+    tables = fast.fast_tables(ctx, settings.fast_n_zeta_scaled, settings.fast_n_amplitude_scaled)
+    assert tables.kmode == kernels.K_POLY and tables.exact
+    rng = np.random.default_rng(4)
+    model, work = tables.model(np.zeros(3), settings.weights), kernels.make_work()
+    r, jac = np.empty(3), np.empty((3, 3))
+    for _ in range(50):
+        amp = rng.uniform(0.0, ROBOT.amplitude_max, 2)
+        zeta = math.exp(rng.uniform(math.log(ROBOT.zeta_min), math.log(ROBOT.zeta_max)))
+        kernels.residual(np.array([amp[0] ** 2, amp[1] ** 2, zeta]), model, r, jac, work)
+        u = fin_inputs(BeatPair(ROBOT.beat(amp[0], zeta), ROBOT.beat(amp[1], zeta)), ROBOT, scaling)
+        np.testing.assert_allclose(r / np.sqrt(settings.weights), u, rtol=1e-12, atol=1e-15)

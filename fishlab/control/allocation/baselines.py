@@ -86,7 +86,7 @@ def _ga_tie_break(ctx: ProblemContext, v, w, settings: AllocationSettings, x_bes
     kernels.nested(p, max(s - ds, tables.s_nodes[0]), min(s + ds, tables.s_nodes[-1]), model,
                    settings.fast_inner_iter, s_tol, work)  # fmt: skip
     kernels.polish(p, lo, hi, model, settings.fast_max_iter, work, 1e-15)
-    if not tables.unit:
+    if not tables.exact:
         p = defect_correction(ctx, tables, p, v, w, settings)
     polished = ctx.finish(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2], v, w, "ga", t_start)
     if polished.cost < best.cost:

@@ -23,23 +23,26 @@ Why nested: the cost is badly scaled (``Q_w / Q_x ~ 900``, and the yaw input is 
 surge input), so the valley of (39) is narrow and curved in ``zeta_f``; a single 3-D local
 polish crawls along it and stops short, while for a fixed ``zeta_f`` the valley is nearly
 straight in the squared amplitudes. A non-constant scaling ``K`` enters the tables exactly at
-the nodes and the Newton steps through a bicubic interpolant of ``K`` on the same nodes,
-followed by a few defect-correction rounds with the true ``K`` (:func:`defect_correction`); the
+the nodes. In the Newton steps the identified scaling of :mod:`fishlab.scaling`
+(:class:`fishlab.scaling.IdentifiedScaling`, a polynomial of the fin's own amplitude and
+``log zeta``) is evaluated in closed form (``kernels.K_POLY``), so the model is exact to
+rounding; any other scaling enters through a bicubic interpolant of ``K`` on the same nodes,
+followed by a few defect-correction rounds with the true ``K`` (:func:`defect_correction`). The
 returned cost always uses the true ``K``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
-import time
 
 import numpy as np
 
 from fishlab.control.allocation import kernels, tiebreak
 from fishlab.control.allocation.problem import Allocation, ProblemContext, structure_coefficients
 from fishlab.control.allocation.settings import AllocationSettings
+from fishlab.params import FinBeat
+from fishlab.scaling import FEATURES, IdentifiedScaling
 
 __all__ = ["FastTables", "fast_tables", "defect_correction", "solve_fast"]
 
@@ -64,16 +67,25 @@ class FastTables:
         self.left = np.ascontiguousarray(self.left)
         self.coef = structure_coefficients(ctx)
         self.unit = k_right is None
-        # K is interpolated on nodes uniform in (log zeta, gamma_A): a scaling smooth in gamma_A
-        # is not smooth in gamma_A^2 at 0
+        # K in closed form where the scaling is the identified polynomial (fishlab.scaling), else
+        # interpolated on nodes uniform in (log zeta, gamma_A): a scaling smooth in gamma_A is not
+        # smooth in gamma_A^2 at 0
+        self.kpoly = np.ones((9, 3))
+        self.k_right = np.ones((1, 1, 3))
+        self.k_left = np.ones((1, 1, 3))
         amp_k = np.linspace(0.0, ctx.amp_max, n_amp)
         if self.unit:
-            self.k_right = np.ones((1, 1, 3))
-            self.k_left = np.ones((1, 1, 3))
+            self.kmode = kernels.K_UNIT
+        elif isinstance(ctx.scaling, IdentifiedScaling):
+            self.kmode = kernels.K_POLY
+            self.kpoly = _poly_coefficients(ctx.scaling)
         else:
+            self.kmode = kernels.K_TABLE
             _, _, k_right, k_left = ctx.fin_tables(amp_k, self.z_nodes)
             self.k_right = np.ascontiguousarray(_pad(k_right))
             self.k_left = np.ascontiguousarray(_pad(k_left))
+        #: the model is (11)-(13) times the true K up to rounding: no defect correction needed
+        self.exact = self.kmode != kernels.K_TABLE
         self.grid = np.array(
             [self.s_nodes[0], self.s_nodes[1] - self.s_nodes[0], 0.0, amp_k[1],
              ctx.amp_max**2, ctx.zeta_min, ctx.zeta_max],
@@ -82,7 +94,30 @@ class FastTables:
 
     def model(self, v, w) -> kernels.Model:
         """The kernels' :class:`~.kernels.Model` of target ``v`` and weights ``w`` on these tables."""
-        return kernels.make_model(v, w, self.coef, self.unit, self.k_right, self.k_left, self.grid)
+        return kernels.make_model(v, w, self.coef, self.kmode, self.k_right, self.k_left, self.kpoly,
+                                  self.grid)  # fmt: skip
+
+
+def _poly_coefficients(scaling: IdentifiedScaling) -> np.ndarray:
+    """The ``kpoly`` array of :class:`~.kernels.Model` for an identified scaling.
+
+    Verified against :meth:`IdentifiedScaling.factors` on a grid over its box; raises
+    ``RuntimeError`` if the feature set of :mod:`fishlab.scaling` no longer is the one
+    :func:`~.kernels.poly_k` evaluates.
+    """
+    if FEATURES != ("1", "x", "x^2", "s", "|s|", "x*s", "x*|s|", "s^2"):
+        raise RuntimeError("allocation: fishlab.scaling.FEATURES changed; update kernels.poly_k")
+    kpoly = np.zeros((9, 3))
+    kpoly[:8] = np.array(scaling.coefficients, dtype=float).T
+    kpoly[8, 0], kpoly[8, 1] = scaling.amplitude_max, math.log(scaling.zeta_max)
+    kbuf = np.empty((6, 3))
+    for gA in np.linspace(0.0, scaling.amplitude_max, 5):
+        for z in np.geomspace(scaling.zeta_min, scaling.zeta_max, 7):
+            kernels.poly_k(kpoly, math.log(z), float(gA), kbuf, 0)
+            beat = FinBeat(scaling.gamma0, float(gA), scaling.period, float(z))
+            if np.max(np.abs(kbuf[0] - np.array(scaling.factors(beat, "right")))) > 1e-12:
+                raise RuntimeError("allocation: kernels.poly_k disagrees with IdentifiedScaling.factors")
+    return kpoly
 
 
 def fast_tables(ctx: ProblemContext, n_zeta: int, n_amp: int) -> FastTables:
@@ -162,34 +197,43 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
     model = tables.model(v, w)
     out = kernels.fast_solve(model, tables.grid_tables, fast_options(settings), phi, pa, pb, cands)
     p = out[:3].copy()
-    if not tables.unit:
+    if not tables.exact:
         p = defect_correction(ctx, tables, p, v, w, settings)
-    result = ctx.finish(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2], v, w, "fast", t_start)
-    # never worse than the best grid node (evaluated exactly in the tables)
     i, j, k = int(out[3]), int(out[4]), int(out[5])
     grid_cost = float(np.dot(w, (tables.right[i, j] + tables.left[i, k] - v) ** 2))
-    if grid_cost < result.cost:
-        result = ctx.finish(
-            tables.amp_nodes[j], tables.amp_nodes[k], tables.z_nodes[i], v, w, "fast", t_start
-        )
-        p = np.array([tables.a_nodes[j], tables.a_nodes[k], tables.z_nodes[i]])
     if not (tie_break and tiebreak.enabled(settings)):
+        result = ctx.finish(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2], v, w, "fast", t_start)
+        # never worse than the best grid node (evaluated exactly in the tables)
+        if grid_cost < result.cost:
+            result = ctx.finish(
+                tables.amp_nodes[j], tables.amp_nodes[k], tables.z_nodes[i], v, w, "fast", t_start
+            )
         return result
-    j_tol = tiebreak.band(result.cost, settings)
-    p = np.array([result.gamma_AR**2, result.gamma_AL**2, result.zeta_f])
+    # the tie-break: the least cost in the model when it is exact to rounding (K = 1, the
+    # identified K), else with the official functions; the official cost of the returned beats
+    # is computed once, at the end
+    if tables.exact:
+        work = kernels.make_work()
+        p = np.clip(p, [0.0, 0.0, ctx.zeta_min], [ctx.amp_max**2, ctx.amp_max**2, ctx.zeta_max])
+        j_min = kernels.cost(p, model, work)
+    else:
+        j_min = tiebreak.true_cost(ctx, p, v, w)
+    if grid_cost < j_min:  # never worse than the best grid node
+        p, j_min = np.array([tables.a_nodes[j], tables.a_nodes[k], tables.z_nodes[i]]), grid_cost
+    j_tol = tiebreak.band(j_min, settings)
     # the other basins' minima (polished candidates; with a scaling, defect-corrected) and the
     # profile's runs inside the band
     starts = [p]
     for row in cands:
         if row[3] <= j_tol and not any(_same_point(row, q) for q in starts):
-            starts.append(row[:3].copy() if tables.unit else defect_correction(ctx, tables, row[:3], v, w,
-                                                                                  settings))  # fmt: skip
+            starts.append(row[:3].copy() if tables.exact else defect_correction(ctx, tables, row[:3], v, w,
+                                                                                   settings))  # fmt: skip
     # runs of the profile inside the band that hold none of these starts
     for q in tiebreak.profile_starts(phi, pa, pb, tables.z_nodes, j_tol, settings.tie_n_starts,
                                      exclude=[s[2] for s in starts]):  # fmt: skip
         starts.append(q)
     q = tiebreak.least_amplitude(ctx, tables, starts, v, w, j_tol, settings, model=model)
     if q is None or not q[0] + q[1] < p[0] + p[1]:
-        return dataclasses.replace(result, solve_time=time.perf_counter() - t_start)
+        q = p
     return ctx.finish(math.sqrt(max(q[0], 0.0)), math.sqrt(max(q[1], 0.0)), q[2], v, w, "fast", t_start,
-                      min_cost=result.cost)  # fmt: skip
+                      min_cost=j_min)  # fmt: skip

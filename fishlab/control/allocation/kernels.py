@@ -21,11 +21,18 @@ import numpy as np
 #: The problem (39) as the kernels see it.
 #:
 #: ``v`` target (3,); ``w`` weights ``(Q_x, Q_y, Q_w)``; ``sq_w = sqrt(w)``; ``coef`` the
-#: structure coefficients (3, 2, 2); ``unit`` True for K = 1; ``k_right``, ``k_left`` padded K
-#: tables on nodes uniform in ``(log zeta, gamma_A)`` (ones (1, 1, 3) for K = 1); ``grid`` =
-#: ``(log zeta_0, d log zeta, gamma_A,0, d gamma_A, gamma_A,max^2, zeta_min, zeta_max)``: the
-#: K-interpolation grid and the box.
-Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "unit", "k_right", "k_left", "grid"])
+#: structure coefficients (3, 2, 2); ``kmode`` how K enters: :data:`K_UNIT` (K = 1),
+#: :data:`K_TABLE` (``k_right``, ``k_left``: padded K tables on nodes uniform in ``(log zeta,
+#: gamma_A)``, a bicubic interpolant) or :data:`K_POLY` (``kpoly``: K in closed form, the
+#: polynomial of :data:`fishlab.scaling.FEATURES`, the same for both fins; rows 0-7 the
+#: coefficients of the features for the components ``(K_fx, K_fy, K_m)`` in the columns, row 8
+#: ``(gamma_A,max, ln zeta_max, 0)`` of the features' normalisation); unused arrays are ones
+#: (1, 1, 3) / (9, 3); ``grid`` = ``(log zeta_0, d log zeta, gamma_A,0, d gamma_A, gamma_A,max^2,
+#: zeta_min, zeta_max)``: the K-interpolation grid and the box.
+Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "kmode", "k_right", "k_left", "kpoly", "grid"])
+
+#: ``Model.kmode``: K = 1, K interpolated on tables, K a polynomial of the features.
+K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
 #: (4, 4) interpolation weights, ``ws`` (31, 3) vectors and 3x3 matrices of the Newton steps
@@ -42,11 +49,11 @@ FastOptions = namedtuple(
 GridTables = namedtuple("GridTables", ["right", "left", "a_nodes", "s_nodes"])
 
 
-def make_model(v, w, coef, unit, k_right, k_left, grid) -> Model:
+def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
     """Pack the problem for the kernels (``v`` and ``w`` as float arrays, ``sq_w = sqrt(w)``)."""
     v = np.ascontiguousarray(v, dtype=float)
     w = np.ascontiguousarray(w, dtype=float)
-    return Model(v, w, np.sqrt(w), coef, bool(unit), k_right, k_left, grid)
+    return Model(v, w, np.sqrt(w), coef, int(kmode), k_right, k_left, kpoly, grid)
 
 
 def make_work() -> Work:
@@ -102,15 +109,38 @@ def _interp_k(table, s, a, grid, kbuf, row, wbuf):
 
 
 @numba.njit(cache=True)
-def residual(p, model, r, jac, work):
-    """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
-    (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
-    return _residual(p, model.v, model.sq_w, model.coef, model.unit, model.k_right, model.k_left, model.grid,
-                     r, jac, work.kbuf, work.wbuf)  # fmt: skip
+def poly_k(kpoly, s, amp, kbuf, row):
+    """K in closed form (:data:`K_POLY`) at ``(log zeta = s, gamma_A = amp)``: K to ``kbuf[row]``,
+    dK/d(log zeta) to ``kbuf[row + 1]``, dK/d(gamma_A) to ``kbuf[row + 2]`` (as :func:`_interp_k`).
+
+    Features ``(1, x, x^2, sigma, |sigma|, x sigma, x |sigma|, sigma^2)`` with ``x = gamma_A /
+    gamma_A,max`` (at most 1, as :meth:`fishlab.scaling.IdentifiedScaling.factors` clips it) and
+    ``sigma = ln zeta / ln zeta_max``; ``d|sigma|/dsigma = sign(sigma)`` (0 at zeta = 1).
+    """
+    a_max, l_max = kpoly[8, 0], kpoly[8, 1]
+    x = min(amp, a_max) / a_max
+    dx = 1.0 / a_max if amp < a_max else 0.0
+    g = s / l_max
+    ag = abs(g)
+    sg = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+    for m in range(3):
+        c0, c1, c2, c3, c4, c5, c6, c7 = (kpoly[0, m], kpoly[1, m], kpoly[2, m], kpoly[3, m], kpoly[4, m],
+                                          kpoly[5, m], kpoly[6, m], kpoly[7, m])  # fmt: skip
+        kbuf[row, m] = c0 + c1 * x + c2 * x * x + c3 * g + c4 * ag + c5 * x * g + c6 * x * ag + c7 * g * g
+        kbuf[row + 1, m] = (c3 + c4 * sg + c5 * x + c6 * x * sg + 2.0 * c7 * g) / l_max
+        kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c5 * g + c6 * ag) * dx
 
 
 @numba.njit(cache=True)
-def _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf):
+def residual(p, model, r, jac, work):
+    """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
+    (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
+    return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
+                     model.kpoly, model.grid, r, jac, work.kbuf, work.wbuf)  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf):
     """:func:`residual` on the unpacked fields: the innermost kernel, called from :func:`polish`'s
     loop, takes plain arrays (a packed tuple passed by value there costs ~2x in run time)."""
     a, b, z = p[0], p[1], p[2]
@@ -118,14 +148,18 @@ def _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
     dh = 1.0 + 1.0 / (z * z)
     k = (1.0 + z) ** 2 / z
     dk = 1.0 - 1.0 / (z * z)
-    if not unit:
+    if kmode != K_UNIT:
         # K(gamma_A, log zeta): chain rule dK/da = dK/dgamma_A / (2 gamma_A); the force is
         # O(a), so force * dK/da -> 0 as a -> 0
         s = math.log(z)
         amp_a = math.sqrt(max(a, 0.0))
         amp_b = math.sqrt(max(b, 0.0))
-        _interp_k(k_right, s, amp_a, grid, kbuf, 0, wbuf)
-        _interp_k(k_left, s, amp_b, grid, kbuf, 3, wbuf)
+        if kmode == K_TABLE:
+            _interp_k(k_right, s, amp_a, grid, kbuf, 0, wbuf)
+            _interp_k(k_left, s, amp_b, grid, kbuf, 3, wbuf)
+        else:
+            poly_k(kpoly, s, amp_a, kbuf, 0)
+            poly_k(kpoly, s, amp_b, kbuf, 3)
         for m in range(3):
             kbuf[2, m] = kbuf[2, m] / (2.0 * amp_a) if amp_a > 1e-150 else 0.0
             kbuf[5, m] = kbuf[5, m] / (2.0 * amp_b) if amp_b > 1e-150 else 0.0
@@ -143,7 +177,7 @@ def _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
         fl = sign * (h * qh + k * qk)
         fl_b = sign * (h * (c1h + 2.0 * c2h * b) + k * (c1k + 2.0 * c2k * b))
         fl_z = sign * (dh * qh + dk * qk)
-        if unit:
+        if kmode == K_UNIT:
             u = fr + fl
             j0, j1, j2 = fr_a, fl_b, fr_z + fl_z
         else:
@@ -236,8 +270,8 @@ def _second_order_unit(p, r, sq_w, coef, free, H):
 
 
 @numba.njit(cache=True)
-def _second_order_fd(p, r, v, sq_w, coef, unit, k_right, k_left, grid, kbuf, wbuf, free, lo, hi, q, r_tmp,
-                     j_plus, j_minus, H):  # fmt: skip
+def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo, hi, q,
+                     r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
     ``1e-7`` of the box) to ``H`` on the free variables; ``q``, ``r_tmp``, ``j_plus``,
     ``j_minus`` are scratch."""
@@ -248,9 +282,9 @@ def _second_order_fd(p, r, v, sq_w, coef, unit, k_right, k_left, grid, kbuf, wbu
         for i in range(3):
             q[i] = p[i]
         q[j] = p[j] + eps
-        _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_plus, kbuf, wbuf)
+        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
         q[j] = p[j] - eps
-        _residual(q, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_minus, kbuf, wbuf)
+        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_minus, kbuf, wbuf)
         for i in range(3):
             if free[i] == 0.0:
                 continue
@@ -277,10 +311,10 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                                                    ws[8])  # fmt: skip
     jac, jn, j_plus, j_minus, H, M = ws[9:12], ws[12:15], ws[15:18], ws[18:21], ws[21:24], ws[24:27]
     A = work.ws_a
-    v, sq_w, coef, unit, k_right, k_left, grid = (model.v, model.sq_w, model.coef, model.unit, model.k_right,
-                                                  model.k_left, model.grid)  # fmt: skip
+    v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
+    k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
     kbuf, wbuf = work.kbuf, work.wbuf
-    f = _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
     lm = 1e-6
     for _ in range(max_iter):
         if f == 0.0:
@@ -299,11 +333,11 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
             free[i] = 0.0 if held else 1.0
         # second-order term sum_m r_m d^2 r_m / dp_i dp_j on the free variables
-        if unit:
+        if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, unit, k_right, k_left, grid, kbuf, wbuf, free, lo, hi, q,
-                             r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
+                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
         accepted = False
         fn = f
@@ -323,7 +357,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 continue
             for i in range(3):
                 pn[i] = min(max(p[i] + step[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, unit, k_right, k_left, grid, rn, jn, kbuf, wbuf)
+            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf)
             if fn < f:
                 accepted = True
                 break
@@ -347,8 +381,8 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
 def cost(p, model, work):
     """The model's cost (39) at ``p`` (scratch: rows 0 and 9-11 of ``work.ws``)."""
     ws = work.ws
-    return _residual(p, model.v, model.sq_w, model.coef, model.unit, model.k_right, model.k_left, model.grid,
-                     ws[0], ws[9:12], work.kbuf, work.wbuf)  # fmt: skip
+    return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
+                     model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf)  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -376,8 +410,8 @@ def _positive_definite(M, free):
 
 
 @numba.njit(cache=True)
-def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, unit, k_right, k_left, grid, kbuf, wbuf, j_tol,
-                  n_steps):  # fmt: skip
+def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf,
+                  wbuf, j_tol, n_steps):  # fmt: skip
     """Newton steps along the projected ``-grad J`` (free variables not pushed against a bound)
     until ``J(pn) <= j_tol``; ``r``, ``jac`` hold the residuals and Jacobian at ``pn`` on entry and
     are updated. Returns ``J(pn)``."""
@@ -398,7 +432,7 @@ def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, unit, k_right, k_
         step = (fn - j_tol) / gg * 1.0000001
         for i in range(3):
             pn[i] = min(max(pn[i] - step * gr[i], lo[i]), hi[i])
-        fn = _residual(pn, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+        fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
     return fn
 
 
@@ -416,15 +450,15 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     (:func:`polish`; left as is if 30 do not suffice). ``p`` is updated in place; returns its
     cost.
     """
-    v, sq_w, coef, unit, k_right, k_left, grid = (model.v, model.sq_w, model.coef, model.unit, model.k_right,
-                                                  model.k_left, model.grid)  # fmt: skip
+    v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
+    k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
     kbuf, wbuf = work.kbuf, work.wbuf
     r, r_tmp, q, free = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     jac, j_plus, j_minus = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     g, H, M, x, y, d, pn, e = (np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3),
                                np.empty(3), np.empty(3), np.empty(3))  # fmt: skip
     A4 = np.empty((3, 4))
-    f = _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
     if not f <= j_tol:
         # back into the band by damped-Newton steps on J (one at a time, stopping inside)
         for i in range(3):
@@ -438,7 +472,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
             return f
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
     for _ in range(max_iter):
         s = p[0] + p[1]
         if s <= 0.0:
@@ -460,11 +494,11 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
                 free[i] = 0.0
         if (p[2] <= lo[2] and g[2] > 0.0) or (p[2] >= hi[2] and g[2] < 0.0):
             free[2] = 0.0
-        if unit:
+        if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, unit, k_right, k_left, grid, kbuf, wbuf, free, lo, hi, q,
-                             r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
+                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         # full gradient 2 g, Hessian 2 H: the closed form below uses g and H of J / 2 with the
         # half budget (j_tol - f) / 2, which is the same step
         half = 0.5 * (j_tol - f)
@@ -510,9 +544,9 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         for _ls in range(30):
             for i in range(3):
                 pn[i] = min(max(p[i] + t * d[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, unit, k_right, k_left, grid, r_tmp, j_plus, kbuf, wbuf)
-            fn = _back_to_band(pn, fn, r_tmp, j_plus, lo, hi, free, v, sq_w, coef, unit, k_right, k_left,
-                               grid, kbuf, wbuf, j_tol, 3)  # fmt: skip
+            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
+            fn = _back_to_band(pn, fn, r_tmp, j_plus, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left,
+                               kpoly, grid, kbuf, wbuf, j_tol, 3)  # fmt: skip
             if fn <= j_tol and pn[0] + pn[1] < s:
                 accepted = True
                 break
@@ -522,7 +556,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         decrease = s - (pn[0] + pn[1])
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, unit, k_right, k_left, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
         if decrease <= 1e-12 * s:
             break
     return f
@@ -825,7 +859,7 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     n_z = tables.right.shape[0]
     work = Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
     grid_best = np.empty(4)
-    zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, not model.unit)
+    zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT)
     # the n_polish lowest local minima of the profile (a plateau counts once)
     best_c = np.full(n_polish, np.inf)
     best_i = np.zeros(n_polish, dtype=np.int64)

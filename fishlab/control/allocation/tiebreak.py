@@ -25,7 +25,7 @@ from fishlab.control.allocation import kernels
 from fishlab.control.allocation.problem import ProblemContext
 from fishlab.control.allocation.settings import AllocationSettings
 
-__all__ = ["band", "enabled", "profile_starts", "least_amplitude"]
+__all__ = ["band", "enabled", "profile_starts", "true_cost", "least_amplitude"]
 
 
 def enabled(settings: AllocationSettings) -> bool:
@@ -65,7 +65,8 @@ def profile_starts(phi, pa, pb, z_nodes, j_tol: float, n_starts: int, exclude=()
     return [np.array([pa[k], pb[k], z_nodes[k]]) for _, k in reps[:n_starts]]
 
 
-def _true_cost(ctx: ProblemContext, p, v, w) -> float:
+def true_cost(ctx: ProblemContext, p, v, w) -> float:
+    """Cost (39) of ``p = (gamma_AR^2, gamma_AL^2, zeta_f)`` with the official (11)-(13) times the true K."""
     u = ctx.inputs(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2])[0]
     return float(np.dot(w, (u - v) ** 2))
 
@@ -110,15 +111,15 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
     sq_w = np.sqrt(w)
     r_buf, j_buf = np.empty(3), np.empty((3, 3))
     s_tol = settings.fast_zeta_tol * (tables.s_nodes[-1] - tables.s_nodes[0])
-    if tables.unit:  # the kernels' polynomial form of (11)-(13), equal to them to rounding
-        def true_cost(p):
+    if tables.exact:  # the kernels' polynomial form of (11)-(13), equal to them to rounding
+        def cost_of(p):
             return kernels.cost(p, model, work)
     else:
-        def true_cost(p):
-            return _true_cost(ctx, p, v, w)
+        def cost_of(p):
+            return true_cost(ctx, p, v, w)
 
     def shifted_at(p):
-        if tables.unit:
+        if tables.exact:
             return model
         kernels.residual(p, model, r_buf, j_buf, work)
         u_true = ctx.inputs(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2])[0]
@@ -127,7 +128,7 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
     best, best_amp = None, math.inf
     for start in starts:
         start = np.array(start, dtype=float)
-        f_start = true_cost(start)
+        f_start = cost_of(start)
         if not f_start <= j_tol:
             continue
         if start[0] + start[1] < best_amp:
@@ -137,15 +138,15 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
         # the polynomial form differ by ~1e-15), and with an interpolated K a millionth of the band
         # more, so that the defect corrections below end inside the true band rather than converge
         # onto its edge
-        j_model = j_tol * (1.0 - 1e-12) - (0.0 if tables.unit else 1e-6 * (j_tol - f_start))
+        j_model = j_tol * (1.0 - 1e-12) - (0.0 if tables.exact else 1e-6 * (j_tol - f_start))
         model_n = shifted_at(start)
         q = kernels.floor_walk(model_n, tables.s_nodes, start, level, settings.fast_inner_iter, s_tol)
         kernels.kkt_refine(q, lo, hi, model_n, j_model, settings.tie_max_iter, work)
-        for _ in range(0 if tables.unit else settings.fast_n_correction):
-            if true_cost(q) <= j_tol:
+        for _ in range(0 if tables.exact else settings.fast_n_correction):
+            if cost_of(q) <= j_tol:
                 break
             # the model made exact at q (defect shift there): back into the band and refined again
             kernels.kkt_refine(q, lo, hi, shifted_at(q), j_model, settings.tie_max_iter, work)
-        if true_cost(q) <= j_tol and q[0] + q[1] < best_amp:
+        if cost_of(q) <= j_tol and q[0] + q[1] < best_amp:
             best, best_amp = q.copy(), q[0] + q[1]
     return best

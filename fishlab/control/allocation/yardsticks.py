@@ -118,7 +118,7 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
         f = true_cost(p)
         if f < best_f:
             best_p, best_f = p.copy(), f
-    if not model_tables.unit:
+    if not model_tables.exact:
         best_p = defect_correction(ctx, model_tables, best_p, v, w, settings, max_iter=200)
         best_f = true_cost(best_p)
 
