@@ -120,7 +120,7 @@ def test_yaw_ratio_sweep(robot, turning):
 def test_scaling_statistics(tmp_path):
     stats = yaw.scaling_statistics(sc.variant_scaling_file("slender_body_yaw"))
     assert set(stats) == {"train", "heldout"}
-    assert stats["heldout"]["n_runs"] == 192 and 0.0 < stats["train"]["K_m_r2"] <= 1.0
+    assert stats["heldout"]["n_runs"] == 288 and 0.0 < stats["train"]["K_m_r2"] <= 1.0
     bad = tmp_path / "bad.toml"
     bad.write_text(sc.SCALING_FILE.read_text().replace("[validity]", "[validty]"))
     with pytest.raises(ParameterError, match="validty"):

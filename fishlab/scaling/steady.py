@@ -18,7 +18,7 @@ from fishlab.model import BeatPair, Trajectory, simulate_plant
 from fishlab.params import RobotParams
 
 __all__ = ["ScalingGrid", "SteadyState", "Simulator", "beat_average", "steady_state", "plant_steady_state",
-           "default_grid", "heldout_grid"]  # fmt: skip
+           "default_grid", "heldout_grid", "GRID_RATIOS", "HELDOUT_RATIOS"]  # fmt: skip
 
 
 # --- grids -------------------------------------------------------------------------------------
@@ -81,27 +81,39 @@ def _zeta_levels(robot: RobotParams, steps: int, offset: float = 0.0) -> tuple[f
     return tuple([1.0 / z for z in reversed(up)] + up)
 
 
+#: Left/right amplitude ratios of the full identification grid: both fins beating with
+#: independent amplitudes and a common zeta, as the allocation (39) commands them. Patterns with
+#: the left fin the larger are the mirror images of these: the plant is mirror-symmetric
+#: (``tests/test_scaling.py``), so they give the same equilibrium equations and add nothing.
+GRID_RATIOS: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+#: Ratios of the held-out patterns: half-way between the grid's, and its ends.
+HELDOUT_RATIOS: tuple[float, ...] = (0.0, 0.125, 0.375, 0.625, 0.875, 1.0)
+
+
 def default_grid(robot: RobotParams, coarse: bool = False) -> ScalingGrid:
     """The identification grid.
 
     Full: ``gamma_A`` = 5, 10, ..., 40 deg (scaled to the robot's ``gamma_A,max``), 12 values of
     ``zeta`` log-spaced in ``[1/3.5, 3.5]`` (``3.5**(+-k/6)``, so the nearest to 1 are 0.81 and
-    1.23), ratios 0, 0.5, 1: 288 runs. Coarse (fast mode): 4 amplitudes, 6 ``zeta``, 3 ratios.
+    1.23), ratios :data:`GRID_RATIOS` (0, 0.25, 0.5, 0.75, 1): 480 runs. Coarse (fast mode): 4
+    amplitudes, 6 ``zeta``, ratios 0, 0.5, 1.
     """
     n_amp, n_zeta = (4, 3) if coarse else (8, 6)
     amps = tuple(robot.amplitude_max * k / n_amp for k in range(1, n_amp + 1))
-    return ScalingGrid(amps, _zeta_levels(robot, n_zeta), (0.0, 0.5, 1.0))
+    return ScalingGrid(amps, _zeta_levels(robot, n_zeta), (0.0, 0.5, 1.0) if coarse else GRID_RATIOS)
 
 
 def heldout_grid(robot: RobotParams) -> ScalingGrid:
     """Patterns that lie between the full grid's nodes (never used for fitting).
 
     ``gamma_A`` = 7.5, 17.5, 27.5, 37.5 deg (scaled to ``gamma_A,max``), ``zeta`` half-way (in
-    ``ln zeta``) between the grid's levels, ratios 0.25 and 0.75 as well as 0 and 1.
+    ``ln zeta``) between the grid's levels, ratios :data:`HELDOUT_RATIOS` (half-way between the
+    grid's, and 0 and 1): 288 runs.
     """
     amps = tuple(robot.amplitude_max * f for f in (0.1875, 0.4375, 0.6875, 0.9375))
     zetas = _zeta_levels(robot, 6, offset=-0.5)
-    return ScalingGrid(amps, zetas, (0.0, 0.25, 0.75, 1.0))
+    return ScalingGrid(amps, zetas, HELDOUT_RATIOS)
 
 
 # --- periodic steady state ------------------------------------------------------------------------
