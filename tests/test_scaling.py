@@ -270,3 +270,17 @@ def test_plant_is_mirror_symmetric_so_left_fin_shares_k(robot):
     np.testing.assert_allclose(left, right * np.array([1.0, -1.0, -1.0]), rtol=1e-6, atol=1e-12)
     k = sc.default_scaling()
     assert k.factors(beat, "left") == k.factors(beat, "right")
+
+
+def test_with_unit_replaces_components_by_one(robot):
+    k = sc.default_scaling()
+    mixed = k.with_unit("K_m")
+    assert isinstance(mixed, sc.IdentifiedScaling) and mixed.source.endswith("with K_m = 1")
+    for beat in (robot.beat(0.3, 2.0), robot.beat(0.6, 0.4)):
+        full, part = k.factors(beat, "right"), mixed.factors(beat, "right")
+        assert part[2] == 1.0 and part[:2] == full[:2]
+    assert k.with_unit("K_fx", "K_fy", "K_m").factors(robot.beat(0.2, 3.0), "left") == (1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="components"):
+        k.with_unit("K_z")
+    with pytest.raises(ValueError, match="components"):
+        k.with_unit()

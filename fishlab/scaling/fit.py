@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Sequence
@@ -349,6 +350,23 @@ class IdentifiedScaling:
         return cls(
             rows, robot.gamma0, robot.period, robot.amplitude_max, robot.zeta_min, robot.zeta_max, source
         )
+
+    def with_unit(self, *components: str) -> IdentifiedScaling:
+        """This scaling with the named components (of :data:`COMPONENTS`) replaced by ``K = 1``.
+
+        ``K = 1`` is the constant feature alone, so the result is an :class:`IdentifiedScaling`
+        with the same validity box (the allocation evaluates it in closed form). E.g.
+        ``default_scaling().with_unit("K_m")``: the identified force scalings with the printed
+        moment (13), see the scaling section of the allocation's design record.
+        """
+        unknown = [c for c in components if c not in COMPONENTS]
+        if unknown or not components:
+            raise ValueError(f"with_unit: components must be some of {COMPONENTS}, got {components!r}")
+        one = (1.0,) + (0.0,) * (len(FEATURES) - 1)
+        rows = tuple(one if name in components else row for name, row in zip(COMPONENTS, self.coefficients,
+                                                                               strict=True))  # fmt: skip
+        source = f"{self.source} with {', '.join(components)} = 1"
+        return dataclasses.replace(self, coefficients=rows, source=source)
 
     def coefficient(self, component: int, term: int) -> float:
         """Coefficient of term ``term`` (index into :data:`FEATURES`) of component 0, 1, 2."""
