@@ -284,3 +284,63 @@ def test_with_unit_replaces_components_by_one(robot):
         k.with_unit("K_z")
     with pytest.raises(ValueError, match="components"):
         k.with_unit()
+
+
+# --- your own robot: python -m fishlab.scaling --robot FILE --out FILE ------------------------------
+def _own_robot(tmp_path):
+    text = (DATA_DIR / "robot.toml").read_text()
+    assert "span = 0.061 " in text
+    path = tmp_path / "my_robot.toml"
+    path.write_text(text.replace("span = 0.061 ", "span = 0.065 "))
+    return path
+
+
+def test_cli_identifies_your_own_robot(tmp_path, capsys):
+    from fishlab.scaling.cli import main
+
+    shipped = {p: p.read_bytes() for p in DATA_DIR.glob("scaling*.toml")}
+    robot_file, out = _own_robot(tmp_path), tmp_path / "out" / "my_scaling.toml"
+    out.parent.mkdir()
+    assert main(["--write", "--robot", str(robot_file), "--out", str(out), "--quick"]) == 0
+    assert {p: p.read_bytes() for p in DATA_DIR.glob("scaling*.toml")} == shipped  # never touched
+    mine = sc.load_scaling(out)
+    with out.open("rb") as fh:
+        doc = tomllib.load(fh)
+    assert doc["provenance"]["robot_file"] == str(robot_file)
+    assert doc["provenance"]["robot_sha256"] == hashlib.sha256(robot_file.read_bytes()).hexdigest()
+    assert "--robot" in doc["provenance"]["command"] and "--quick" in doc["provenance"]["command"]
+    assert doc["grid"]["runs"] == 72 and doc["statistics_heldout"]["n_runs"] == 36
+    # a different fin: different scaling, from the same method
+    assert not np.allclose(mine.coefficients, sc.load_scaling().coefficients, atol=1e-6)
+    robot = RobotParams.from_toml(robot_file)
+    expected = sc.identify_scaling(robot, sc.default_grid(robot, coarse=True))[0].coefficients
+    np.testing.assert_allclose(mine.coefficients, expected, rtol=1e-12, atol=1e-14)
+    capsys.readouterr()
+    assert main(["--check", "--robot", str(robot_file), "--out", str(out), "--quick"]) == 0
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--write", "--robot", "ROBOT"],  # no --out: would write the shipped file
+        ["--write", "--robot", "ROBOT", "--out", str(DATA_DIR / "scaling.toml")],
+        ["--write", "--out", str(DATA_DIR / "scaling_mine.toml")],  # anywhere in the data folder
+        ["--write", "--quick"],  # a coarse shipped file
+        ["--write", "--robot", "MISSING", "--out", "OUT"],
+    ],
+)
+def test_cli_never_overwrites_the_shipped_files(tmp_path, args, capsys):
+    from fishlab.scaling.cli import main
+
+    shipped = {p: p.read_bytes() for p in DATA_DIR.glob("scaling*.toml")}
+    robot_file = _own_robot(tmp_path)
+    subst = {"ROBOT": str(robot_file), "MISSING": str(tmp_path / "nope.toml"),
+             "OUT": str(tmp_path / "o.toml")}  # fmt: skip
+    with pytest.raises(SystemExit) as info:
+        main([subst.get(a, a) for a in args])
+    assert info.value.code == 2
+    assert {p: p.read_bytes() for p in DATA_DIR.glob("scaling*.toml")} == shipped
+    with pytest.raises(ValueError, match="data folder"):
+        sc.write_scaling(DATA_DIR / "scaling.toml", RobotParams.from_toml(robot_file), quick=True)
+    with pytest.raises(ValueError, match="give a path"):
+        sc.write_scaling(None, RobotParams.from_toml(robot_file), quick=True)

@@ -38,6 +38,11 @@ their own file, ``python -m fishlab.scaling --write --variant slender_body_yaw``
 ``data/scaling_slender_body_yaw.toml`` (:func:`variant_scaling_file`), whose provenance names the
 variant; load it with :func:`load_scaling`. :func:`default_scaling` is always the paper's robot.
 
+Your own robot: ``python -m fishlab.scaling --write --robot my_robot.toml --out my_scaling.toml``
+identifies the scaling of a robot file laid out like ``data/robot.toml`` into a file of your
+choice (``--quick``: the coarse grids). The shipped ``data/scaling*.toml`` are written only by
+``--write`` without ``--robot``/``--out``; no output path may lie in the data folder.
+
 What the modules hold:
 
 * :mod:`.steady` — identification grids (:class:`ScalingGrid`) and the plant's periodic steady

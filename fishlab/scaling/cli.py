@@ -3,34 +3,75 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
-from fishlab.params import RobotParams
+from fishlab.params import ParameterError, RobotParams
 from fishlab.scaling.fit import identify_scaling
-from fishlab.scaling.store import VARIANTS, load_scaling, variant_robot, variant_scaling_file, write_scaling
+from fishlab.scaling.steady import default_grid
+from fishlab.scaling.store import (
+    VARIANTS,
+    is_shipped_data,
+    load_scaling,
+    variant_robot,
+    variant_scaling_file,
+    write_scaling,
+)
 
 __all__ = ["main"]
 
 
 def main(argv=None) -> int:
-    """``python -m fishlab.scaling [--write | --check] [--variant NAME]``."""
+    """``python -m fishlab.scaling (--write | --check) [--variant NAME] [--robot FILE --out FILE] [--quick]``.
+
+    ``--write`` alone re-identifies the shipped ``data/scaling.toml`` (with ``--variant``,
+    ``data/scaling_<variant>.toml``). ``--robot FILE`` identifies the scaling of your own robot
+    (a file laid out like ``data/robot.toml``) and needs ``--out FILE``; ``--out`` alone writes
+    Table I's identification elsewhere. ``--out`` never points into the data folder, so the
+    shipped files change only with ``--write`` and neither option. ``--quick`` uses the coarse
+    grids (for tests; only with ``--out``). ``--check`` compares a fresh identification with the
+    file (``--out`` or the shipped one).
+    """
     parser = argparse.ArgumentParser(prog="python -m fishlab.scaling", description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument("--write", action="store_true", help="identify and write data/scaling.toml")
+    group.add_argument("--write", action="store_true", help="identify and write the file")
     group.add_argument("--check", action="store_true", help="compare a fresh identification with the file")
     parser.add_argument(
         "--variant", choices=sorted(VARIANTS), default=None,
         help="robot variant beyond the paper (own file data/scaling_<variant>.toml)",
     )  # fmt: skip
+    parser.add_argument("--robot", type=Path, default=None, help="your robot's file (as data/robot.toml)")
+    parser.add_argument("--out", type=Path, default=None, help="file to write or check (outside data/)")
+    parser.add_argument("--quick", action="store_true", help="coarse grids (72 + 36 runs; only with --out)")
     args = parser.parse_args(argv)
+    if args.robot is not None and args.out is None:
+        parser.error("--robot needs --out: the shipped data/scaling*.toml come from data/robot.toml only")
+    if args.quick and args.out is None:
+        parser.error("--quick needs --out: the shipped files come from the full grid")
+    if args.out is not None and is_shipped_data(args.out):
+        parser.error(f"--out {args.out} lies in the shipped data folder; choose a path outside it")
+    try:
+        base = RobotParams.paper() if args.robot is None else RobotParams.from_toml(args.robot)
+    except ParameterError as err:
+        parser.error(str(err))
     if args.write:
-        text = write_scaling(variant=args.variant)
+        command = "python -m fishlab.scaling --write"
+        if args.variant is not None:
+            command += f" --variant {args.variant}"
+        if args.robot is not None:
+            command += f" --robot {args.robot}"
+        if args.out is not None:
+            command += f" --out {args.out}"
+        if args.quick:
+            command += " --quick"
+        text = write_scaling(args.out, base, variant=args.variant, quick=args.quick,
+                             command=None if args.out is None else command)  # fmt: skip
         print(text)
         return 0
-    robot = RobotParams.paper() if args.variant is None else variant_robot(args.variant)
-    fit, _ = identify_scaling(robot)
-    committed = load_scaling(variant_scaling_file(args.variant))
+    robot = base if args.variant is None else variant_robot(args.variant, base)
+    fit, _ = identify_scaling(robot, default_grid(robot, coarse=args.quick))
+    committed = load_scaling(variant_scaling_file(args.variant) if args.out is None else args.out)
     fresh = np.array(fit.coefficients)
     stored = np.array(committed.coefficients)
     diff = float(np.max(np.abs(fresh - stored)))

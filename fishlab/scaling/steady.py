@@ -104,13 +104,17 @@ def default_grid(robot: RobotParams, coarse: bool = False) -> ScalingGrid:
     return ScalingGrid(amps, _zeta_levels(robot, n_zeta), (0.0, 0.5, 1.0) if coarse else GRID_RATIOS)
 
 
-def heldout_grid(robot: RobotParams) -> ScalingGrid:
+def heldout_grid(robot: RobotParams, coarse: bool = False) -> ScalingGrid:
     """Patterns that lie between the full grid's nodes (never used for fitting).
 
     ``gamma_A`` = 7.5, 17.5, 27.5, 37.5 deg (scaled to ``gamma_A,max``), ``zeta`` half-way (in
     ``ln zeta``) between the grid's levels, ratios :data:`HELDOUT_RATIOS` (half-way between the
-    grid's, and 0 and 1): 288 runs.
+    grid's, and 0 and 1): 288 runs. Coarse (quick runs): 17.5 and 37.5 deg, the 6 ``zeta``
+    half-way between the coarse grid's, ratios 0, 0.375, 1: 36 runs.
     """
+    if coarse:
+        amps = tuple(robot.amplitude_max * f for f in (0.4375, 0.9375))
+        return ScalingGrid(amps, _zeta_levels(robot, 3, offset=-0.5), (0.0, 0.375, 1.0))
     amps = tuple(robot.amplitude_max * f for f in (0.1875, 0.4375, 0.6875, 0.9375))
     zetas = _zeta_levels(robot, 6, offset=-0.5)
     return ScalingGrid(amps, zetas, HELDOUT_RATIOS)

@@ -22,7 +22,7 @@ from fishlab.scaling.fit import (
 from fishlab.scaling.steady import ScalingGrid, default_grid, heldout_grid, plant_steady_state
 
 __all__ = ["SCALING_FILE", "VARIANTS", "scaling_toml", "write_scaling", "load_scaling", "default_scaling",
-           "variant_robot", "variant_scaling_file"]  # fmt: skip
+           "variant_robot", "variant_scaling_file", "is_shipped_data"]  # fmt: skip
 
 #: The committed scaling functions.
 SCALING_FILE = data_path("scaling.toml")
@@ -101,11 +101,14 @@ def scaling_toml(
     generated: str | None = None,
     commit: str | None = None,
     variant: str | None = None,
+    command: str | None = None,
 ) -> str:
     """The text of a scaling file (see ``data/scaling.toml``).
 
     ``variant`` (a key of :data:`VARIANTS`, or None for Table I's robot) is named in the header,
-    the provenance ``command`` and ``method``; ``robot`` must then be that variant.
+    the provenance ``command`` and ``method``; ``robot`` must then be that variant. ``command``
+    (default: the shipped file's ``python -m fishlab.scaling --write [--variant NAME]``) is the
+    command line recorded in the header and the provenance.
     """
     if variant is not None and variant not in VARIANTS:
         raise ValueError(f"scaling_toml: unknown variant {variant!r} (expected one of {sorted(VARIANTS)})")
@@ -123,12 +126,13 @@ def scaling_toml(
         "cycle-averaged velocity (linear in the coefficients); weighted linear least squares, row weight "
         "1/max(|fbar|, floor_fraction * max|fbar|)"
     )
-    command = "python -m fishlab.scaling --write"
+    default_command = "python -m fishlab.scaling --write"
     header = []
     if variant is not None:
-        command += f" --variant {variant}"
+        default_command += f" --variant {variant}"
         method = f"robot variant '{variant}' of {robot_name}: {VARIANTS[variant][1]}; " + method
         header = [f"# ROBOT VARIANT '{variant}' (not Table I): {VARIANTS[variant][1]}."]
+    command = default_command if command is None else command
     lines = [
         "# Scaling functions K_fx, K_fy, K_m of the averaged model, eq. (10), identified against the plant.",
         *header,
@@ -245,23 +249,57 @@ def variant_scaling_file(variant: str | None) -> Path:
     return data_path(f"scaling_{variant}.toml")
 
 
-def write_scaling(path=None, robot: RobotParams | None = None, variant: str | None = None) -> str:
-    """Identify the scaling from scratch (full grid) and write the file; returns its text.
+def is_shipped_data(path: Path) -> bool:
+    """Whether ``path`` lies in the shipped data folder."""
+    try:
+        Path(path).resolve().relative_to(DATA_DIR.resolve())
+    except ValueError:
+        return False
+    return True
 
-    With ``variant`` (a key of :data:`VARIANTS`) the robot is :func:`variant_robot` of ``robot``
-    (default Table I) and the default path :func:`variant_scaling_file`.
+
+def write_scaling(path=None, robot: RobotParams | None = None, variant: str | None = None,
+                  quick: bool = False, command: str | None = None) -> str:  # fmt: skip
+    """Identify the scaling from scratch and write the file; returns its text.
+
+    Parameters
+    ----------
+    path : path-like or None
+        Where to write. None: the shipped file, ``data/scaling.toml`` or
+        :func:`variant_scaling_file` of ``variant``, allowed only for the shipped robot
+        (``data/robot.toml``) on the full grid. Any other path must lie outside the data folder:
+        the shipped files are written only by ``python -m fishlab.scaling --write [--variant]``.
+    robot : RobotParams or None
+        Default Table I (``data/robot.toml``); with ``variant`` the robot is
+        :func:`variant_robot` of it.
+    quick : bool
+        The coarse grids (:func:`default_grid`, :func:`heldout_grid` with ``coarse=True``: 72 and
+        36 runs) instead of the full ones (480 and 288).
+    command : str or None
+        The command line recorded in the file (see :func:`scaling_toml`).
+
+    Raises
+    ------
+    ValueError
+        On a path into the data folder other than the shipped run's own file.
     """
-    robot = RobotParams.paper() if robot is None else robot
-    if variant is not None:
-        robot = variant_robot(variant, robot)
-    grid = default_grid(robot)
+    base = RobotParams.paper() if robot is None else robot
+    robot = base if variant is None else variant_robot(variant, base)
+    shipped = variant_scaling_file(variant)
+    if path is None:
+        if quick or Path(base.source).resolve() != data_path("robot.toml").resolve():
+            raise ValueError("write_scaling: give a path; only the full identification of data/robot.toml "
+                             f"writes the shipped {shipped.name}")  # fmt: skip
+        path = shipped
+    elif is_shipped_data(Path(path)):
+        raise ValueError(f"write_scaling: {path} lies in the shipped data folder {DATA_DIR}; write elsewhere")
+    grid = default_grid(robot, coarse=quick)
     tol = 1e-7
     fit, runs = identify_scaling(robot, grid, tol)
     scaling = fit.scaling(robot)
-    held = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in heldout_grid(robot).pairs(robot)]
+    held_pairs = heldout_grid(robot, coarse=quick).pairs(robot)
+    held = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in held_pairs]
     train, heldout = evaluate_fit(runs, robot, scaling), evaluate_fit(held, robot, scaling)
-    text = scaling_toml(fit, robot, grid, tol, train, heldout, variant=variant)
-    Path(variant_scaling_file(variant) if path is None else path).write_text(text)
+    text = scaling_toml(fit, robot, grid, tol, train, heldout, variant=variant, command=command)
+    Path(path).write_text(text)
     return text
-
-
