@@ -13,8 +13,8 @@ the amplitude tie-break of decision 8; the reference is the exhaustive reference
 module without the tie-break); costs below ``--floor`` (exactly producible targets) are raised
 to the floor in both. Times are wall-clock seconds of whole ``allocate`` calls (fast and GA with
 the tie-break, as the controller calls them); on a loaded machine they are pessimistic. The
-lines below the first table: fast without the tie-break, with the identified scaling
-(``data/scaling.toml``) on targets drawn with it, and with the free bias (beyond the paper).
+last three lines: fast without the tie-break, with the identified scaling (``data/scaling.toml``)
+on targets drawn with it, and the free-bias allocation (beyond the paper, ``bias="free"``).
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main(argv=None) -> int:
     allocate(targets_k[0], robot, scaling=scaling)
     exhaustive_reference(targets[0], robot, tie_break=False)
 
-    names = ("fast", "ga", "scipy", "reference", "fast, no tie", "fast, K ident.")
+    names = ("fast", "ga", "scipy", "reference", "fast, no tie", "fast, K ident.", "free bias")
     times = {name: [] for name in names}
     ratios = {name: [] for name in names}
     fast_slow_subset = []
@@ -91,6 +91,10 @@ def main(argv=None) -> int:
         plain = allocate(v, robot, tie_break=False)
         times["fast, no tie"].append(plain.solve_time)
         ratios["fast, no tie"].append(max(plain.cost, args.floor) / floor_ref)
+        if n < n_slow:  # beyond the paper: the biases as decision variables too
+            free = allocate(v, robot, bias="free")
+            times["free bias"].append(free.solve_time)
+            ratios["free bias"].append(max(free.min_cost, args.floor) / floor_ref)
         vk = targets_k[n]
         alloc = allocate(vk, robot, scaling=scaling)
         times["fast, K ident."].append(alloc.solve_time)
@@ -122,7 +126,9 @@ def main(argv=None) -> int:
     )
     worse = sum(r > 1.0 + 1e-4 for r in ratios["fast"])
     print(f"fast worse than the reference by more than 1e-4 relative: {worse} of {n_fast} targets")
-    print(f"(ratio of 'fast, K ident.' on the first {n_slow} targets, against the reference with that K)")
+    print(f"(ratio of 'fast, K ident.' on the first {n_slow} targets, against the reference with that K;")
+    print(f" 'free bias' (beyond the paper) on the first {n_slow}, against the fixed-bias reference:")
+    print("  < 1 is a lower cost than the paper's problem allows)")
     return 0
 
 

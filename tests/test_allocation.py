@@ -430,3 +430,74 @@ def test_identified_scaling_is_evaluated_in_closed_form():
         kernels.residual(np.array([amp[0] ** 2, amp[1] ** 2, zeta]), model, r, jac, work)
         u = fin_inputs(BeatPair(ROBOT.beat(amp[0], zeta), ROBOT.beat(amp[1], zeta)), ROBOT, scaling)
         np.testing.assert_allclose(r / np.sqrt(settings.weights), u, rtol=1e-12, atol=1e-15)
+
+
+# --- beyond the paper: free biases --------------------------------------------------------------
+def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
+    """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each
+    fin's force, so forward thrust with sideways force and no yaw becomes exact."""
+    from fishlab.control.allocation.bias import free_bias_inputs
+    from fishlab.control.allocation.problem import problem_context
+
+    v = np.array([0.01, 0.01, 0.0])
+    fixed = allocate(v, ROBOT)
+    free = allocate(v, ROBOT, bias="free")
+    assert fixed.gamma0R is None and fixed.min_cost > 0.05  # the sway cannot be had
+    assert free.solver == "free-bias" and free.cost < 1e-12
+    np.testing.assert_allclose(free.u, v, atol=1e-9)
+    for amp, bias in ((free.gamma_AR, free.gamma0R), (free.gamma_AL, free.gamma0L)):
+        assert 0.0 <= amp <= ROBOT.amplitude_max
+        assert ROBOT.servo_min - 1e-12 <= bias - amp and bias + amp <= ROBOT.servo_max + 1e-12
+    ctx = problem_context(ROBOT, None, ROBOT.gamma0, ROBOT.period)
+    np.testing.assert_array_equal(
+        free.u, free_bias_inputs(ctx, free.gamma_AR, free.gamma_AL, free.zeta_f, free.gamma0R, free.gamma0L)
+    )
+    pair = free.command().beats(ROBOT)
+    assert (pair.right.gamma0, pair.left.gamma0) == (free.gamma0R, free.gamma0L)
+    for beat in (pair.right, pair.left):
+        ROBOT.check_beat(beat)
+
+
+def test_free_bias_is_never_worse_than_the_fixed_bias():
+    """The free problem contains the fixed bias: on random targets its least cost is never above
+    the fixed-bias solution's, evaluated in the same (untruncated) force model."""
+    from fishlab.control.allocation.bias import free_bias_inputs
+    from fishlab.control.allocation.problem import problem_context
+
+    ctx = problem_context(ROBOT, None, ROBOT.gamma0, ROBOT.period)
+    w = AllocationSettings.paper().weights
+    for v in random_targets(ROBOT, 24, seed=1):
+        fixed = allocate(v, ROBOT, tie_break=False)
+        free = allocate(v, ROBOT, bias="free")
+        u = free_bias_inputs(ctx, fixed.gamma_AR, fixed.gamma_AL, fixed.zeta_f, ROBOT.gamma0, ROBOT.gamma0)
+        assert free.min_cost <= float(w @ (u - v) ** 2) * (1.0 + 1e-6) + 1e-12
+        assert free.cost <= _band(free.min_cost)
+
+
+def test_free_bias_arguments():
+    from fishlab.scaling import default_scaling
+
+    with pytest.raises(ValueError, match="bias"):
+        allocate([0, 0, 0], ROBOT, bias="tilted")
+    with pytest.raises(ValueError, match="scaling=None"):
+        allocate([0.01, 0, 0], ROBOT, bias="free", scaling=default_scaling())
+    with pytest.raises(ValueError, match="own solver"):
+        allocate([0.01, 0, 0], ROBOT, bias="free", solver="ga")
+    with pytest.raises(ParameterError, match="gamma0R"):
+        FinCommand(0.1, 0.1, 2.0, 0.0, gamma0R=4.0)
+    assert FinCommand(0.1, 0.2, 2.0).beats(ROBOT) == BeatPair(ROBOT.beat(0.1, 2.0), ROBOT.beat(0.2, 2.0))
+
+
+def test_backstepping_allocation_options():
+    """The controller passes allocation_options to the allocator; the default is the paper's problem."""
+    from fishlab.control import Backstepping
+    from fishlab.reference import paper_reference
+
+    ref = paper_reference().sample(10.0)
+    state = np.array([ref.X_r + 0.05, ref.Y_r - 0.05, ref.psi_r, 0.0, 0.0, 0.0])
+    paper = Backstepping(ROBOT).step(10.0, state, ref)
+    free = Backstepping(ROBOT, allocation_options={"bias": "free"}).step(10.0, state, ref)
+    assert paper.gamma0R is None and paper.gamma0L is None
+    assert free.gamma0R is not None and free.gamma0L is not None
+    with pytest.raises(ValueError, match="allocation_options"):
+        Backstepping(ROBOT, allocation_options=[("bias", "free")])

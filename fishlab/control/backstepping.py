@@ -279,9 +279,13 @@ class Backstepping:
     sample_time : float
         ``t_s`` in s (the paper's 1 s): the auxiliary system is integrated over ``[t, t + t_s]``.
     allocator : callable, optional
-        ``allocator(v, robot, scaling=..., solver=...) -> Allocation`` (attributes ``gamma_AR,
-        gamma_AL, zeta_f, cost, u, solve_time``); ``None`` means
-        :func:`fishlab.control.allocation.allocate`.
+        ``allocator(v, robot, scaling=..., solver=..., **allocation_options) -> Allocation``
+        (attributes ``gamma_AR, gamma_AL, zeta_f, cost, u, solve_time``, optionally ``gamma0R,
+        gamma0L``); ``None`` means :func:`fishlab.control.allocation.allocate`.
+    allocation_options : dict, optional
+        More keyword arguments of the allocator, e.g. ``{"bias": "free"}`` (BEYOND THE PAPER:
+        the fin biases become decision variables, ``scaling`` must then be None) or
+        ``{"tie_break": False}``. ``None`` (default): none, the paper's problem (39).
     """
 
     def __init__(
@@ -292,6 +296,7 @@ class Backstepping:
         solver: str = "fast",
         sample_time: float = 1.0,
         allocator: Callable | None = None,
+        allocation_options: dict | None = None,
     ):
         if not isinstance(robot, RobotParams):
             raise ValueError("Backstepping: robot must be a RobotParams")
@@ -305,6 +310,9 @@ class Backstepping:
         self.solver = solver
         self.sample_time = float(sample_time)
         self._allocator = allocator
+        if allocation_options is not None and not isinstance(allocation_options, dict):
+            raise ValueError("Backstepping: allocation_options must be a dict of allocator keyword arguments")
+        self.allocation_options = dict(allocation_options or {})
         self.reset()
 
     # -- state ---------------------------------------------------------------------------
@@ -452,11 +460,14 @@ class Backstepping:
         ref = reference.controller_tuple()
         aux = self.aux.copy()
         v = self.nominal_inputs(err, x[3:], aux, ref)
-        alloc = self.allocator(v, self.robot, scaling=self.scaling, solver=self.solver)
+        alloc = self.allocator(v, self.robot, scaling=self.scaling, solver=self.solver,
+                               **self.allocation_options)  # fmt: skip
         u = _finite_vector(alloc.u, 3, "allocation u")
         aux_next = propagate_auxiliary(aux, u - v, err[0], err[1], self.gains.zetas, self.sample_time)
         modified, Z = self.modified_errors(err, x[3:], aux, ref)
-        command = FinCommand(float(alloc.gamma_AR), float(alloc.gamma_AL), float(alloc.zeta_f), 0.0)
+        biases = [getattr(alloc, name, None) for name in ("gamma0R", "gamma0L")]  # free bias only
+        biases = [None if b is None else float(b) for b in biases]
+        command = FinCommand(float(alloc.gamma_AR), float(alloc.gamma_AL), float(alloc.zeta_f), 0.0, *biases)
         self.aux = aux_next
         elapsed = time.perf_counter() - start
         self.solve_times.append(elapsed)
@@ -467,7 +478,8 @@ class Backstepping:
                 allocation_time=float(getattr(alloc, "solve_time", float("nan"))), solve_time=elapsed,
             )
         )  # fmt: skip
-        return FinCommand(command.gamma_AR, command.gamma_AL, command.zeta, elapsed)
+        return FinCommand(command.gamma_AR, command.gamma_AL, command.zeta, elapsed, command.gamma0R,
+                          command.gamma0L)  # fmt: skip
 
     def history_arrays(self) -> dict[str, np.ndarray]:
         """``history`` stacked into arrays keyed by the :class:`BacksteppingRecord` field names."""

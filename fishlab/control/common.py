@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from fishlab.model import BeatPair
-from fishlab.params import ParameterError, RobotParams
+from fishlab.params import FinBeat, ParameterError, RobotParams
 from fishlab.reference import ReferenceSample
 
 __all__ = ["Controller", "FinCommand"]
@@ -17,7 +17,7 @@ __all__ = ["Controller", "FinCommand"]
 
 @dataclass(frozen=True)
 class FinCommand:
-    """One control step's fin-beat parameters (the bias and period stay fixed).
+    """One control step's fin-beat parameters (the period stays fixed; the bias too, unless set).
 
     Attributes
     ----------
@@ -27,26 +27,41 @@ class FinCommand:
         Common power-to-recovery ratio ``zeta_f`` (> 0).
     solve_time : float
         Wall-clock seconds the controller spent on this step (for the solve-time metric).
+    gamma0R, gamma0L : float or None
+        Biases in rad, set only by the free-bias allocation (beyond the paper); None: the
+        robot's fixed bias.
     """
 
     gamma_AR: float
     gamma_AL: float
     zeta: float
     solve_time: float = 0.0
+    gamma0R: float | None = None
+    gamma0L: float | None = None
 
     def __post_init__(self):
         for name in ("gamma_AR", "gamma_AL", "zeta", "solve_time"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise ParameterError(f"FinCommand.{name} = {value!r} must be a finite number")
+        for name in ("gamma0R", "gamma0L"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int | float) or not 0.0 < value < math.pi):
+                raise ParameterError(f"FinCommand.{name} = {value!r} must be None or in (0, pi) rad")
         if self.gamma_AR < 0 or self.gamma_AL < 0:
             raise ParameterError("FinCommand amplitudes must be >= 0 rad")
         if self.zeta <= 0:
             raise ParameterError(f"FinCommand.zeta = {self.zeta!r} must be > 0")
 
     def beats(self, robot: RobotParams) -> BeatPair:
-        """The fin beats this command asks for, with the robot's fixed bias and period."""
-        return BeatPair(robot.beat(self.gamma_AR, self.zeta), robot.beat(self.gamma_AL, self.zeta))
+        """The fin beats this command asks for, with the robot's period and, unless the command sets
+        them, its fixed bias."""
+        if self.gamma0R is None and self.gamma0L is None:
+            return BeatPair(robot.beat(self.gamma_AR, self.zeta), robot.beat(self.gamma_AL, self.zeta))
+        bias_r = robot.gamma0 if self.gamma0R is None else self.gamma0R
+        bias_l = robot.gamma0 if self.gamma0L is None else self.gamma0L
+        return BeatPair(FinBeat(bias_r, self.gamma_AR, robot.period, self.zeta),
+                        FinBeat(bias_l, self.gamma_AL, robot.period, self.zeta))  # fmt: skip
 
     @classmethod
     def neutral(cls) -> FinCommand:

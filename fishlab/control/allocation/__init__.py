@@ -24,13 +24,15 @@ What the modules hold:
 * :mod:`.baselines` — the paper's GA (pymoo, ``"ga"``) and SciPy's DE (``"scipy"``);
 * :mod:`.yardsticks` — :func:`exhaustive_reference`, the slow yardstick of the tests and
   ``benchmarks/allocation.py``;
+* :mod:`.bias` — BEYOND THE PAPER: the biases ``gamma_0R, gamma_0L`` as decision variables too
+  (``allocate(..., bias="free")``), which makes the sway input commandable;
 * :mod:`.api` — :func:`allocate`, the entry point.
 
 May import: the core (:mod:`fishlab.params`, :mod:`fishlab.fins`, :mod:`fishlab.model`) and
 :mod:`fishlab.scaling`; within :mod:`fishlab.control`, only :mod:`fishlab.control.common`.
 """
 
-from fishlab.control.allocation.api import SOLVERS, allocate
+from fishlab.control.allocation.api import BIAS_MODES, SOLVERS, allocate
 from fishlab.control.allocation.problem import Allocation, allocation_cost, attainable_set, random_targets
 from fishlab.control.allocation.settings import AllocationSettings
 from fishlab.control.allocation.yardsticks import exhaustive_reference
@@ -44,4 +46,5 @@ __all__ = [
     "allocation_cost",
     "random_targets",
     "SOLVERS",
+    "BIAS_MODES",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from fishlab.control.allocation.baselines import solve_ga, solve_scipy
+from fishlab.control.allocation.bias import solve_free_bias
 from fishlab.control.allocation.fast import solve_fast
 from fishlab.control.allocation.problem import (
     Allocation,
@@ -17,10 +18,13 @@ from fishlab.control.allocation.settings import AllocationSettings
 from fishlab.model import Scaling
 from fishlab.params import RobotParams
 
-__all__ = ["SOLVERS", "allocate"]
+__all__ = ["SOLVERS", "BIAS_MODES", "allocate"]
 
 #: Solvers :func:`allocate` accepts.
 SOLVERS = ("fast", "ga", "scipy")
+
+#: Bias modes: the paper's fixed ``gamma_0`` and, beyond the paper, free biases.
+BIAS_MODES = ("fixed", "free")
 
 
 def allocate(
@@ -33,6 +37,7 @@ def allocate(
     weights=None,
     seed: int | None = None,
     tie_break: bool = True,
+    bias: str = "fixed",
 ) -> Allocation:
     """Fin parameters whose inputs best match the nominal inputs ``v``: problem (39).
 
@@ -59,6 +64,12 @@ def allocate(
         True (default): among the solutions whose cost is within the band ``[tie_break]`` of
         ``data/allocation.toml`` of the least cost, the one of least ``gamma_AR^2 + gamma_AL^2``
         (decision 8; "fast" and "ga"). False: the minimiser itself.
+    bias : {"fixed", "free"}
+        "fixed" (default): the paper's problem, ``gamma_0`` fixed. "free" (BEYOND THE PAPER,
+        :mod:`fishlab.control.allocation.bias`): the biases ``gamma_0R, gamma_0L`` are decision
+        variables too (each sweep inside the servo range), with the untruncated averaged forces
+        and K = 1 (``scaling`` must be None); its own solver (``solver`` must be "fast"); the
+        result carries ``gamma0R``, ``gamma0L``.
 
     Returns
     -------
@@ -77,8 +88,14 @@ def allocate(
     w = check_weights(weights, settings)
     if solver not in SOLVERS:
         raise ValueError(f"allocate: solver must be one of {SOLVERS}, got {solver!r}")
+    if bias not in BIAS_MODES:
+        raise ValueError(f"allocate: bias must be one of {BIAS_MODES}, got {bias!r}")
     ctx = problem_context(robot, scaling, robot.gamma0 if gamma0 is None else gamma0,
-                   robot.period if period is None else period)  # fmt: skip
+                          robot.period if period is None else period)  # fmt: skip
+    if bias == "free":
+        if solver != "fast":
+            raise ValueError("allocate(bias='free') has its own solver; leave solver='fast'")
+        return solve_free_bias(ctx, v, w, settings, t_start, tie_break)
     if solver == "fast":
         return solve_fast(ctx, v, w, settings, t_start, tie_break)
     seed = check_seed(seed, settings)

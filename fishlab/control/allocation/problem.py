@@ -46,6 +46,9 @@ class Allocation:
     min_cost : float
         The least cost (39) the solver found; ``cost`` exceeds it (by at most the band of
         ``[tie_break]``, decision 8) when a solution of smaller amplitude was preferred.
+    gamma0R, gamma0L : float or None
+        Biases in rad chosen by the free-bias allocation (``bias="free"``, beyond the paper);
+        None: the fixed bias of the call (the paper's problem).
     """
 
     gamma_AR: float
@@ -56,10 +59,13 @@ class Allocation:
     solve_time: float
     solver: str
     min_cost: float = math.nan
+    gamma0R: float | None = None
+    gamma0L: float | None = None
 
     def command(self) -> FinCommand:
-        """This allocation as a :class:`fishlab.control.common.FinCommand`."""
-        return FinCommand(self.gamma_AR, self.gamma_AL, self.zeta_f, self.solve_time)
+        """This allocation as a :class:`fishlab.control.common.FinCommand` (with its biases if free)."""
+        return FinCommand(self.gamma_AR, self.gamma_AL, self.zeta_f, self.solve_time,
+                          self.gamma0R, self.gamma0L)  # fmt: skip
 
 
 # --- the problem (39) for one robot / bias / period / scaling -----------------------------------
@@ -85,6 +91,8 @@ class ProblemContext:
         # the amplitude bound of section IV-B, tightened if a non-default bias would sweep the fin
         # outside the servo range (never the case for the paper's 45 deg bias and 40 deg bound)
         self.amp_max = min(robot.amplitude_max, gamma0 - robot.servo_min, robot.servo_max - gamma0)
+        # with free biases (beyond the paper) the servo range bounds each fin's sweep instead
+        self.amp_max_free = robot.amplitude_max
         self.zeta_min = robot.zeta_min
         self.zeta_max = robot.zeta_max
         self.cache: dict = {}
