@@ -23,13 +23,18 @@ dependencies:
       - pymoo>=0.6.1
       - control>=0.10
       - opencv-python-headless>=4.9
+      - dask>=2024.1
+      - distributed>=2024.1
       # [project.optional-dependencies] dev
       - pytest>=8
       - nbval>=0.11
       - hypothesis>=6.100
       - ruff>=0.5
       - nbstripout>=0.7
+      - playwright>=1.44
       # [project.optional-dependencies] hardware
       - pyserial>=3.5
+      # [project.optional-dependencies] lab
+      - jupyterlab>=4.1
       # the package itself
       - -e .

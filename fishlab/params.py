@@ -3,15 +3,35 @@
 All quantities are SI with angles in radians. The single source of every value is
 ``data/robot.toml``; :meth:`RobotParams.paper` loads it. Degrees appear only in that file
 (keys ending in ``_deg``).
+
+Names of the fin-beat quantities (eq. 9), the same everywhere in fishlab except one fixed public
+signature: ``gamma0`` is the bias ``gamma_0``; ``gamma_A`` the amplitude (``gamma_AR``,
+``gamma_AL`` for the right and left fin: fields of commands, session-log columns, records);
+``zeta`` the power-to-recovery ratio the paper writes ``zeta_f``. :class:`FinBeat` keeps its
+documented public signature ``FinBeat(gamma0, gammaA, period, zeta)``: its ``gammaA`` is
+``gamma_A``. The robot's bounds are ``amplitude_max`` (``gamma_A,max``), ``zeta_min``,
+``zeta_max``; functions take the amplitude as an argument named ``amplitude``.
 """
 
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
-from fishlab.config import DATA_DIR, ParameterError, _is_number, data_path, load_toml_table, read_toml_strict
+from fishlab.config import (
+    DATA_DIR,
+    Bound,
+    ParameterError,
+    _is_number,
+    check_bounds,
+    data_path,
+    load_toml_table,
+    read_toml_strict,
+    schema_keys,
+)
 
 __all__ = [
     "DATA_DIR",
@@ -21,6 +41,7 @@ __all__ = [
     "data_path",
     "load_toml_table",
     "read_toml_strict",
+    "robot_toml_text",
 ]
 
 # TOML (section, key) -> dataclass field; angles in degrees are converted after reading.
@@ -59,6 +80,23 @@ _ROBOT_SCHEMA: dict[str, dict[str, str]] = {
 _DEGREE_FIELDS = ("servo_min", "servo_max", "gamma0", "amplitude_max")
 # field -> (section, key) for error messages
 _FIELD_SOURCE = {name: (sec, key) for sec, keys in _ROBOT_SCHEMA.items() for key, name in keys.items()}
+# Plausibility bounds of a robot file, in its units (checked by from_toml after the relations of
+# __post_init__): a small fin-driven robot in water. The fin-beat limits are the radio link's
+# protocol ranges (fishlab.hardware.link: period 0.05-60 s, amplitude <= 90 deg, zeta <= 6.5).
+_ROBOT_BOUNDS = {
+    "body_length": Bound(0, 2, "m", lo_open=True), "body_height": Bound(0, 2, "m", lo_open=True),
+    "fin_offset": Bound(0, 1, "m", lo_open=True), "body_mass": Bound(0, 50, "kg", lo_open=True),
+    "body_inertia": Bound(0, 10, "kg m^2", lo_open=True), "added_mass_x": Bound(-50, 50, "kg"),
+    "added_mass_y": Bound(-50, 50, "kg"), "added_inertia": Bound(-10, 10, "kg m^2"),
+    "wetted_area": Bound(0, 10, "m^2", lo_open=True), "drag_coef": Bound(0, 10), "lift_coef": Bound(0, 10),
+    "moment_coef": Bound(0, 10, "kg m^2"), "fin_span": Bound(0, 1, "m", lo_open=True),
+    "fin_chord": Bound(0, 1, "m", lo_open=True), "fin_mass": Bound(0, 10, "kg", lo_open=True),
+    "fin_effective_mass": Bound(0, 10, "kg", lo_open=True), "normal_force_coef": Bound(0, 100, lo_open=True),
+    "water_density": Bound(500, 2000, "kg/m^3"), "servo_min": Bound(0, 180, "deg"),
+    "servo_max": Bound(0, 180, "deg"), "gamma0": Bound(0, 180, "deg", lo_open=True, hi_open=True),
+    "period": Bound(0.05, 60, "s"), "amplitude_max": Bound(0, 90, "deg", lo_open=True),
+    "zeta_min": Bound(0.05, 1), "zeta_max": Bound(1, 6.5),
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -160,18 +198,92 @@ class RobotParams:
     def from_toml(cls, path) -> RobotParams:
         """Load and validate a robot file laid out like ``data/robot.toml``."""
         values = load_toml_table(Path(path), _ROBOT_SCHEMA)
+        raw = dict(values)
         for name in _DEGREE_FIELDS:
             values[name] = math.radians(values[name])
-        return cls(**values, source=str(path))
+        robot = cls(**values, source=str(path))
+        check_bounds(path, raw, _ROBOT_BOUNDS, schema_keys(_ROBOT_SCHEMA))
+        return robot
 
     @classmethod
     def paper(cls) -> RobotParams:
         """Table I of the paper, with the section IV-B fin-beat limits (``data/robot.toml``)."""
         return cls.from_toml(data_path("robot.toml"))
 
+    def save(self, path, header: Sequence[str] = (), overwrite: bool = False) -> Path:
+        """Write this robot to a NEW file laid out like ``data/robot.toml`` (:func:`robot_toml_text`).
+
+        ``header``: comment lines put first (provenance: what the values are and where they came
+        from). Never writes into the shipped data folder (``ParameterError``); an existing file is
+        replaced only with ``overwrite`` (else ``FileExistsError``). The file is read back and
+        must give this robot again. Returns the path.
+        """
+        path = Path(path)
+        if path.resolve().is_relative_to(DATA_DIR.resolve()):
+            raise ParameterError(f"{path}: fishlab never writes into its shipped data folder {DATA_DIR}; "
+                                 "choose a path of your own")  # fmt: skip
+        if path.exists() and not overwrite:
+            raise FileExistsError(f"{path} exists (pass overwrite=True to replace it)")
+        text = robot_toml_text(self, header)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        back = RobotParams.from_toml(path)
+        for f in fields(self):
+            if f.name != "source" and not math.isclose(getattr(back, f.name), getattr(self, f.name),
+                                                        rel_tol=1e-15, abs_tol=1e-300):  # fmt: skip
+                raise AssertionError(f"RobotParams.save: {f.name} changed in the round trip through {path}")
+        return path
+
     def with_values(self, **changes) -> RobotParams:
         """A copy with some fields changed (validated again), e.g. ``drag_coef=1.2 * C_D``."""
         return replace(self, **changes)
+
+    def with_overrides(self, overrides: Mapping[str, float]) -> RobotParams:
+        """A copy with entries of the robot file replaced, validated like the file itself.
+
+        Parameters
+        ----------
+        overrides : mapping
+            ``{"section.key": value}`` in the units of ``data/robot.toml`` (SI; keys ending in
+            ``_deg`` in degrees), e.g. ``{"body.added_inertia": -2.0e-3}`` (kg m^2) or
+            ``{"fin_beat.amplitude_max_deg": 30.0}``. Empty: ``self`` unchanged.
+
+        Raises
+        ------
+        ParameterError
+            Naming the key: not of the form ``section.key``, an unknown section or key, a value
+            that is not a number, or a value out of its bound (the checks of the file: its
+            relations, e.g. ``J_az`` must stay below ``J_bz``, and its plausible ranges).
+        """
+        if not isinstance(overrides, Mapping):
+            raise ParameterError(f"robot overrides must be a mapping of 'section.key' to numbers, "
+                                 f"got {type(overrides).__name__}")  # fmt: skip
+        changes: dict[str, float] = {}
+        in_file_units: dict[str, float] = {}
+        for name, value in overrides.items():
+            section, _, key = name.partition(".") if isinstance(name, str) else ("", "", "")
+            if not section or not key or "." in key:
+                raise ParameterError(f"robot override {name!r}: expected 'section.key', "
+                                     f"e.g. 'body.added_inertia'")  # fmt: skip
+            if section not in _ROBOT_SCHEMA:
+                raise ParameterError(f"robot override {name!r}: unknown section [{section}] "
+                                     f"(expected one of {sorted(_ROBOT_SCHEMA)})")  # fmt: skip
+            if key not in _ROBOT_SCHEMA[section]:
+                raise ParameterError(f"robot override {name!r}: [{section}] has no key '{key}' "
+                                     f"(expected one of {sorted(_ROBOT_SCHEMA[section])})")  # fmt: skip
+            if not _is_number(value):
+                raise ParameterError(f"robot override {name} = {value!r} has type "
+                                     f"{type(value).__name__}, expected a number")  # fmt: skip
+            field_name = _ROBOT_SCHEMA[section][key]
+            in_file_units[field_name] = float(value)
+            changes[field_name] = math.radians(value) if field_name in _DEGREE_FIELDS else float(value)
+        if not changes:
+            return self
+        source = f"{self.source} with overrides {{{', '.join(overrides)}}}"
+        robot = replace(self, **changes, source=source)  # the relations of __post_init__
+        bounds = {name: _ROBOT_BOUNDS[name] for name in in_file_units}  # the file's plausible ranges
+        check_bounds(source, in_file_units, bounds, schema_keys(_ROBOT_SCHEMA))
+        return robot
 
     def with_slender_body_yaw_inertia(self) -> RobotParams:
         """A labelled variant beyond the paper: ``J_az`` from slender-body theory (kg m^2).
@@ -312,3 +424,44 @@ class FinBeat:
     def still(self) -> bool:
         """True when the fin does not move (zero amplitude)."""
         return self.gammaA == 0.0
+
+
+_LINE = re.compile(r"^(?P<key>\w+)(?P<eq>\s*=\s*)(?P<value>[^\s#]+)(?P<gap>\s*)(?P<comment>#.*)?$")
+
+
+def robot_toml_text(robot: RobotParams, header: Sequence[str] = (), template=None) -> str:
+    """The text of a robot file for ``robot``, laid out like ``template`` (``data/robot.toml``).
+
+    Every ``key = value`` of the template keeps its comment (unit and meaning); the value is the
+    robot's (degrees for keys ending in ``_deg``), written with Python's shortest round-trip repr
+    unless the template's own text already gives the same number (then unchanged). The
+    template's leading comment block (what Table I is) is replaced by ``header`` (comment lines)
+    and a line naming the layout.
+    """
+    template = data_path("robot.toml") if template is None else Path(template)
+    lines = template.read_text().splitlines()
+    start = next((i for i, line in enumerate(lines) if not line.startswith("#")), len(lines))
+    out = [f"# {h}".rstrip() for h in header]
+    out.append("# Layout, keys and units as fishlab's data/robot.toml (SI; degrees in keys ending in _deg).")
+    section = None
+    for line in lines[start:]:
+        stripped = line.strip()
+        if stripped.startswith("[") and stripped.endswith("]"):
+            section = stripped[1:-1].strip()
+        m = _LINE.match(line)
+        name = _ROBOT_SCHEMA.get(section, {}).get(m["key"]) if m else None
+        if name is None:
+            out.append(line)
+            continue
+        value = getattr(robot, name)
+        shown = math.degrees(value) if name in _DEGREE_FIELDS else value
+        old = float(m["value"])
+        same = math.radians(old) == value if name in _DEGREE_FIELDS else old == value
+        text = m["value"] if same else repr(float(shown))
+        new = f"{m['key']}{m['eq']}{text}"
+        if m["comment"]:
+            column = len(m["key"]) + len(m["eq"]) + len(m["value"]) + len(m["gap"])
+            new = new.ljust(column) if len(new) + 2 <= column else new + "  "
+            new += m["comment"]
+        out.append(new)
+    return "\n".join(out) + "\n"

@@ -93,6 +93,37 @@ def test_with_values_revalidates(robot):
         robot.with_values(drag_coef=-1.0)
 
 
+def test_with_overrides_in_file_units(robot):
+    slender = robot.with_overrides({"body.added_inertia": -2.0e-3, "fin_beat.amplitude_max_deg": 30.0})
+    assert slender.added_inertia == -2.0e-3
+    assert slender.J3 == pytest.approx(robot.body_inertia + 2.0e-3)
+    assert slender.amplitude_max == math.radians(30.0)  # _deg keys in degrees, like the file
+    assert slender.drag_coef == robot.drag_coef and "body.added_inertia" in slender.source
+    assert robot.with_overrides({}) is robot
+    # the same value written in the file gives the same robot
+    assert robot.with_overrides({"body.drag_coef": 0.3870}).with_values(source=robot.source) == robot
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"added_inertia": 1.0}, r"'added_inertia': expected 'section.key'"),
+        ({"hull.mass": 1.0}, r"unknown section \[hull\]"),
+        ({"body.masss": 1.0}, r"\[body\] has no key 'masss'"),
+        ({"body.mass": "heavy"}, r"body.mass = 'heavy' has type str, expected a number"),
+        ({"body.mass": True}, r"body.mass = True has type bool"),
+        ({"body.mass": -1.0}, r"\[body\] mass = -1.0 must be > 0"),
+        ({"body.added_inertia": 1e-3}, r"\[body\] added_inertia = 0.001 must be < body inertia"),
+        ({"fin_beat.amplitude_max_deg": 50.0}, r"amplitude_max_deg = 50.0.* exceeds the servo range"),
+        ({"water.density": float("nan")}, r"\[water\] density = nan must be a finite number"),
+        ({"water.density": 100.0}, r"\[water\] density = 100.0 must be >= 500 and <= 2000 kg/m\^3"),
+    ],
+)
+def test_with_overrides_rejects_bad_entries_naming_key_and_bound(robot, overrides, message):
+    with pytest.raises(ParameterError, match=message):
+        robot.with_overrides(overrides)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
@@ -118,3 +149,24 @@ def test_check_beat_bounds(robot):
         robot.check_beat(robot.beat(math.radians(41), 2.0))
     with pytest.raises(ParameterError, match="zeta"):
         robot.check_beat(robot.beat(math.radians(10), 4.0))
+
+
+def test_save_writes_a_new_robot_file_in_the_same_layout(robot, tmp_path):
+    mine = robot.with_values(drag_coef=0.41234567891234, body_mass=0.9, gamma0=math.radians(50.5))
+    path = mine.save(tmp_path / "sub" / "my_robot.toml", header=["my robot", "built by hand"])
+    back = RobotParams.from_toml(path)
+    assert back.with_values(source="x") == mine.with_values(source="x")
+    text = path.read_text().splitlines()
+    assert text[:2] == ["# my robot", "# built by hand"] and "Table I" not in text[2]
+    shipped = ROBOT_TOML.read_text().splitlines()
+    body = [line for line in shipped if not line.startswith("#")]
+    assert "lift_coef = 0.0808        # -      C_L" in text  # unchanged entries keep their text
+    assert len(text) == len(body) + 3  # same keys and comments in the same order
+    assert any(line.startswith("drag_coef = 0.41234567891234  # -") for line in text)
+    assert any(line.startswith("bias_deg = 50.5 ") for line in text)
+    with pytest.raises(FileExistsError):
+        mine.save(path)
+    assert mine.save(path, overwrite=True) == path
+    with pytest.raises(ParameterError, match="shipped data folder"):
+        mine.save(data_path("my_robot.toml"))
+    assert not data_path("my_robot.toml").exists()

@@ -1,11 +1,15 @@
 """The paper's claims of section IV-B checked against simulated experiments, and result tables.
 
 :func:`paper_claims` evaluates each claim (position and orientation scores, steady-state
-orientation error, effort, solve time, response to the heading steps at t >= 150 s) on an
-:class:`fishlab.experiment.simulation.Experiment`, with an explicit criterion and, when a claim does not hold,
-diagnostics of why (saturated commands, distance from the reference, time outside the tank, and
-whether the claim holds when the plant is replaced by the controller's own averaged model).
-:func:`claims_markdown` and :func:`robustness_markdown` write the tables notebook 06 saves.
+orientation error, effort, solve time, response to the heading changes at t >= 150 s) on an
+:class:`fishlab.experiment.simulation.Experiment`, with an explicit criterion and, when a claim
+does not hold, diagnostics of why (saturated commands, distance from the reference, time outside
+the tank, and whether the claim holds when the plant is replaced by the controller's own averaged
+model). Given the rows of the loop ablation (:mod:`fishlab.experiment.ablation`) it also says,
+measured, which of the loop's changes flip each claim. :func:`experiment_rows` and
+:func:`run_cases` give the rows of the robustness tables; the Markdown tables notebook 06 saves
+are written by :mod:`fishlab.viz.tables` (``claims_markdown``, ``summary_markdown``,
+``robustness_markdown``; the ablation table too).
 """
 
 from __future__ import annotations
@@ -16,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fishlab.experiment.simulation import Experiment, Trial, compare
-from fishlab.metrics import METRIC_KEYS
-from fishlab.settings import ExperimentConfig, experiment_config
+from fishlab.metrics import HEADING_STEP_TIME
+from fishlab.settings import ExperimentConfig
 
 __all__ = [
     "Claim",
@@ -25,12 +29,16 @@ __all__ = [
     "PAPER_SOLVE_TIME_S",
     "SIGNIFICANT_RATIO",
     "paper_claims",
+    "claim_holds",
+    "status_word",
+    "claim_values",
+    "claim_values_from_rows",
+    "claim_row",
+    "CLAIM_ROW_KEYS",
+    "HEADING_STEP_TIME",
     "trial_diagnostics",
-    "claims_markdown",
-    "summary_markdown",
     "experiment_rows",
     "run_cases",
-    "robustness_markdown",
 ]
 
 #: "a smaller steady-state error (about 4.5 deg on average)" (section IV-B).
@@ -41,8 +49,6 @@ PAPER_SOLVE_TIME_S = 0.35
 SIGNIFICANT_RATIO = 0.5
 #: Our criterion for "about 4.5 deg": at most this fraction above it (smaller is better).
 ABOUT_TOLERANCE = 0.5
-#: The heading steps of the paper's reference after which the response is compared (s).
-HEADING_STEP_TIME = 150.0
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,8 @@ class Claim:
     unit : str
     holds : bool
     reason : str            why it does not hold (empty when it holds)
+    ablation : str          what the loop ablation says about it (empty without ablation rows)
+    flipped_by : tuple      the ablation cases whose status differs from their reference row
     """
 
     key: str
@@ -70,31 +78,43 @@ class Claim:
     unit: str
     holds: bool
     reason: str = ""
+    ablation: str = ""
+    flipped_by: tuple = ()
 
     @property
     def status(self) -> str:
-        """``"reproduced"`` or ``"NOT reproduced"``."""
-        return "reproduced" if self.holds else "NOT reproduced"
+        """``"reproduced"`` or ``"NOT reproduced"`` (:func:`status_word`)."""
+        return status_word(self.holds)
 
 
 def trial_diagnostics(trial: Trial, config: ExperimentConfig | None = None) -> dict[str, float]:
     """Facts about one trial used to explain a failed claim.
 
-    Returns ``saturated`` (fraction of control steps with a fin at the amplitude bound),
-    ``max_position_error_m``, ``outside_tank`` (fraction of time the centre is outside the
-    2.3 m x 1.2 m area; the simulation has no walls), ``final_position_error_m``.
+    Returns ``saturated`` (:meth:`Trial.fins_at_bound_fraction`: fraction of control steps with
+    a fin at the amplitude bound), ``max_position_error_m``, ``outside_tank`` (fraction of time
+    the centre is outside the 2.3 m x 1.2 m area; possible only without walls),
+    ``final_position_error_m``, ``wall_contact_s`` (s), ``yaw_rate_wag_rms`` (rad/s: RMS over the
+    control steps of the observer's yaw rate at the step minus its mean over the preceding beat,
+    the within-beat wag an instantaneous view passes on).
     """
-    cfg = experiment_config() if config is None else config
-    a_max = trial.info["robot"].amplitude_max
-    sat = np.mean(np.any(trial.commands[:, :2] >= a_max - 1e-6, axis=1)) if trial.commands.size else 0.0
+    cfg = ExperimentConfig.default() if config is None else config
     X, Y = trial.state[:, 0], trial.state[:, 1]
     outside = (X < 0) | (X > cfg.tank_length) | (Y < 0) | (Y > cfg.tank_width)
     e = trial.position_error()
+    period = trial.info["plant_robot"].period
+    wag = []
+    for t_k in trial.control_t[trial.control_t >= period]:
+        window = (trial.t > t_k - period + 1e-9) & (trial.t <= t_k + 1e-9)
+        omega = trial.estimate[window, 5]
+        if omega.size and np.all(np.isfinite(omega)):
+            wag.append(omega[-1] - omega.mean())
     return {
-        "saturated": float(sat),
+        "saturated": trial.fins_at_bound_fraction(),
         "max_position_error_m": float(e.max()),
         "outside_tank": float(outside.mean()),
         "final_position_error_m": float(e[-1]),
+        "wall_contact_s": float(trial.wall_contact_s),
+        "yaw_rate_wag_rms": float(np.sqrt(np.mean(np.square(wag)))) if wag else float("nan"),
     }
 
 
@@ -103,29 +123,57 @@ def _mean_diag(exp: Experiment, name: str) -> dict[str, float]:
     return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
-def _late_orientation_deg(exp: Experiment, name: str, t_from: float) -> float:
-    t, e = exp.mean_curve(name, "orientation")
-    mask = t >= t_from
-    return math.degrees(float(e[mask].mean())) if mask.any() else float("nan")
+#: ``{claim key: the per-trial number it compares}``: keys of :func:`claim_row` (and of the rows of
+#: :func:`fishlab.experiment.sweep.run_sweep`), averaged over the trials by :func:`claim_values_from_rows`.
+CLAIM_ROW_KEYS = {
+    "position_score": "position_error_m",
+    "orientation_score": "orientation_error_deg",
+    "steady_state": "steady_state_orientation_error_deg",
+    "effort": "effort",
+    "solve_time": "solve_time_s",
+    "heading_steps": "late_orientation_error_deg",
+}
 
 
-def _values(exp: Experiment) -> dict[str, tuple[float, float]]:
-    s = exp.summary()
-    bs, pid = s["backstepping"], s["pid"]
-    duration = exp.trials["backstepping"][0].duration
-    return {
-        "position_score": (bs["position_error_m"], pid["position_error_m"]),
-        "orientation_score": (bs["orientation_error_deg"], pid["orientation_error_deg"]),
-        "steady_state": (exp.steady_state_orientation_error_deg("backstepping"),
-                         exp.steady_state_orientation_error_deg("pid")),
-        "effort": (bs["effort"], pid["effort"]),
-        "solve_time": (bs["solve_time_s"], pid["solve_time_s"]),
-        "heading_steps": (
-            (_late_orientation_deg(exp, "backstepping", HEADING_STEP_TIME),
-             _late_orientation_deg(exp, "pid", HEADING_STEP_TIME))
-            if duration > HEADING_STEP_TIME else (float("nan"), float("nan"))
-        ),
-    }
+def claim_row(trial: Trial) -> dict[str, float]:
+    """The per-trial numbers of :data:`CLAIM_ROW_KEYS`, as in a sweep's rows: time-averaged position
+    (m) and orientation (deg) errors, the steady-state orientation error (deg), effort (rad s) and
+    the median step time (s) of :meth:`Trial.metrics`, and ``late_orientation_error_deg``, the
+    orientation error averaged over ``t >= HEADING_STEP_TIME`` (deg; NaN for trials not longer
+    than that, :meth:`Trial.orientation_error_after_deg`)."""
+    m = trial.metrics()
+    row = {key: m[key] for key in CLAIM_ROW_KEYS.values() if key in m}
+    row["late_orientation_error_deg"] = trial.orientation_error_after_deg(HEADING_STEP_TIME)
+    return row
+
+
+def claim_values_from_rows(backstepping: list[dict], pid: list[dict]) -> dict[str, tuple[float, float]]:
+    """``{claim key: (backstepping, pid)}`` from per-trial rows holding the keys of
+    :data:`CLAIM_ROW_KEYS` (:func:`claim_row`, or the rows of a sweep): each number is the mean
+    over the controller's trials (units of :data:`_TEXT`). The one aggregation of the claims:
+    :func:`claim_values` and the claims map (:mod:`fishlab.experiment.claims_map`) both use it."""
+    if not backstepping or not pid:
+        raise ValueError("claim_values_from_rows: need at least one trial of each controller")
+
+    def mean(rows, key):
+        return float(np.mean([r[key] for r in rows]))
+
+    return {claim: (mean(backstepping, key), mean(pid, key)) for claim, key in CLAIM_ROW_KEYS.items()}
+
+
+def claim_values(exp: Experiment) -> dict[str, tuple[float, float]]:
+    """``{claim key: (backstepping, pid)}``: the numbers each claim compares (units of
+    :data:`_TEXT`), means over the trials of :func:`claim_row`: time-averaged position (m) and
+    orientation (deg) errors, steady-state orientation error (deg), effort (rad s), median step
+    time (s), orientation error averaged over ``t >= 150 s`` (deg; NaN for shorter trials)."""
+    return claim_values_from_rows([claim_row(tr) for tr in exp.trials["backstepping"]],
+                                  [claim_row(tr) for tr in exp.trials["pid"]])  # fmt: skip
+
+
+def claim_holds(key: str, bs: float, pid: float, t_s: float) -> bool:
+    """Whether claim ``key`` holds for the values ``(bs, pid)`` of :func:`claim_values`
+    (``t_s`` in s for the solve-time claim)."""
+    return _holds(key, bs, pid, t_s)
 
 
 def _holds(key: str, bs: float, pid: float, t_s: float) -> bool:
@@ -161,19 +209,69 @@ _TEXT = {
 }  # fmt: skip
 
 
-def paper_claims(experiment: Experiment, design: Experiment | None = None) -> dict[str, Claim]:
+def status_word(holds: bool) -> str:
+    """A claim's status: ``"reproduced"`` or ``"NOT reproduced"`` (:attr:`Claim.status`)."""
+    return "reproduced" if holds else "NOT reproduced"
+
+
+def _ablation_reason(key: str, unit: str, rows, t_s: float) -> tuple[str, tuple]:
+    """The ablation's account of claim ``key`` (measured), and the keys of the rows that flip it."""
+    by = {r.case.key: r for r in rows}
+    for needed in ("earlier", "default"):
+        if needed not in by:
+            raise ValueError(f"paper_claims: the ablation rows have no {needed!r} row")
+
+    def status(row) -> bool:
+        return _holds(key, *row.claims[key], t_s)
+
+    def value(row) -> str:
+        bs, pid = row.claims[key]
+        return f"{bs:.3g} vs {pid:.3g} {unit}"
+
+    earlier, default = by["earlier"], by["default"]
+    parts = [f"earlier loop: {status_word(status(earlier))} ({value(earlier)})",
+             f"default loop: {status_word(status(default))} ({value(default)})"]  # fmt: skip
+    flipped = []
+    def label(row) -> str:
+        text = row.case.label
+        for prefix in ("earlier loop + ", "default loop without ", "default loop, "):
+            text = text.replace(prefix, "")
+        return text
+
+    for kind, ref, intro, none in (
+        ("single", earlier, "alone on the earlier loop, ",
+         "no single change flips the earlier loop's status"),
+        ("without", default, "removed from the default, ",
+         "removing any one change keeps the default's status"),
+        ("sensitivity", default, "sensitivity: ", "no sensitivity row changes the default's status"),
+    ):  # fmt: skip
+        hits = [r for r in rows if r.case.kind == kind and status(r) != status(ref)]
+        flipped += [r.case.key for r in hits]
+        if hits:
+            found = (f"{label(r)} gives {status_word(status(r))} ({value(r)})" for r in hits)
+            parts.append(intro + "; ".join(found))
+        else:
+            parts.append(none)
+    return "; ".join(parts), tuple(flipped)
+
+
+def paper_claims(experiment: Experiment, design: Experiment | None = None, ablation=None) -> dict[str, Claim]:
     """Each claim of section IV-B on ``experiment`` (the fin-resolved plant).
 
     ``design``: the same comparison with the controllers' own averaged model as the plant
     (``run_trial(plant_model="averaged")``); when given, a failed claim's reason says whether it
     holds there (i.e. whether plant-model mismatch explains the failure).
+    ``ablation``: the rows of :func:`fishlab.experiment.ablation.run_ablation` (with an
+    ``"earlier"`` and a ``"default"`` row); when given, each claim's ``ablation`` text says under
+    which rows its status differs: a change alone on the earlier loop, a change removed from the
+    default loop, or a sensitivity row of the default.
     """
     for name in ("backstepping", "pid"):
         if name not in experiment.trials:
             raise ValueError(f"paper_claims: the experiment has no {name!r} trials")
     t_s = experiment.trials["backstepping"][0].info["control_period"]
-    values = _values(experiment)
-    design_values = _values(design) if design is not None else None
+    values = claim_values(experiment)
+    design_values = claim_values(design) if design is not None else None
     diag = {name: _mean_diag(experiment, name) for name in ("backstepping", "pid")}
     claims = {}
     for key, (bs, pid) in values.items():
@@ -188,6 +286,8 @@ def paper_claims(experiment: Experiment, design: Experiment | None = None) -> di
             ]
             if d["outside_tank"] > 0:
                 parts.append(f"it is outside the tank {100 * d['outside_tank']:.0f} % of the time (no walls)")
+            if d["wall_contact_s"] > 0:
+                parts.append(f"it touches the tank walls for {d['wall_contact_s']:.0f} s")
             if key == "heading_steps" and not math.isfinite(bs):
                 parts = ["the trials are shorter than 150 s"]
             if design_values is not None:
@@ -199,36 +299,10 @@ def paper_claims(experiment: Experiment, design: Experiment | None = None) -> di
                     + ("; the gap is the averaged model (10) vs plant mismatch" if there else "")
                 )
             reason = "; ".join(parts)
-        claims[key] = Claim(key, statement, criterion, paper, float(bs), float(pid), unit, holds, reason)
+        text, flipped = _ablation_reason(key, unit, ablation, t_s) if ablation else ("", ())
+        claims[key] = Claim(key, statement, criterion, paper, float(bs), float(pid), unit, holds, reason,
+                            text, flipped)  # fmt: skip
     return claims
-
-
-def summary_markdown(experiments: dict[str, Experiment]) -> str:
-    """Markdown table of :meth:`Experiment.summary` for several labelled experiments."""
-    lines = ["| experiment | controller | trials | " + " | ".join(METRIC_KEYS) + " | scaling |",
-             "|---|---|---|" + "---|" * len(METRIC_KEYS) + "---|"]  # fmt: skip
-    for label, exp in experiments.items():
-        for name, row in exp.summary().items():
-            vals = " | ".join(f"{row[k]:.4g}" for k in METRIC_KEYS)
-            lines.append(f"| {label} | {name} | {len(exp.trials[name])} | {vals} | "
-                         f"{exp.trials[name][0].scaling} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
-def claims_markdown(claims: dict[str, Claim], experiments: dict[str, Experiment], notes: str = "") -> str:
-    """The results table of notebook 06: every claim beside the simulated values, then the
-    summaries (``{label: Experiment}``)."""
-    lines = ["## Section IV-B: the paper's claims in simulation (notebook 06)", ""]
-    if notes:
-        lines += [notes, ""]
-    lines += ["| claim (paper) | paper | criterion | backstepping | PID | status | reason |",
-              "|---|---|---|---|---|---|---|"]  # fmt: skip
-    for c in claims.values():
-        lines.append(f"| {c.statement} | {c.paper} | {c.criterion} | {c.backstepping:.4g} {c.unit} | "
-                     f"{c.pid:.4g} {c.unit} | {c.status} | {c.reason} |")  # fmt: skip
-    lines += ["", "### Summary (means over trials; errors on the true trajectory)", ""]
-    lines.append(summary_markdown(experiments))
-    return "\n".join(lines)
 
 
 def experiment_rows(experiment: Experiment, case: str) -> list[dict]:
@@ -253,16 +327,3 @@ def run_cases(cases: dict[str, dict], trials: int, seed: int = 0, progress: bool
         exp = compare(trials=trials, seed=seed, progress=progress, label=label, **(common | kwargs))
         rows += experiment_rows(exp, label)
     return rows
-
-
-def robustness_markdown(rows: list[dict], title: str) -> str:
-    """Markdown table of :func:`run_cases` rows."""
-    lines = [f"### {title}", "",
-             "| case | controller | trials x s | position (m) | angle (deg) | steady angle (deg) | "
-             "effort (rad s) | saturated steps |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for r in rows:
-        lines.append(f"| {r['case']} | {r['controller']} | {r['trials']} x {r['duration']:.0f} | "
-                     f"{r['position_error_m']:.3f} | {r['orientation_error_deg']:.1f} | "
-                     f"{r['steady_state_deg']:.1f} | {r['effort']:.1f} | "
-                     f"{100 * r['saturated']:.0f} % |")  # fmt: skip
-    return "\n".join(lines) + "\n"

@@ -58,9 +58,8 @@ May import: the core (:mod:`fishlab.params`, :mod:`fishlab.fins`, :mod:`fishlab.
 """
 
 from fishlab.scaling import fit, steady, store
-from fishlab.scaling.cli import main
 from fishlab.scaling.fit import *  # noqa: F403
 from fishlab.scaling.steady import *  # noqa: F403
 from fishlab.scaling.store import *  # noqa: F403
 
-__all__ = [*steady.__all__, *fit.__all__, *store.__all__, "main"]
+__all__ = [*steady.__all__, *fit.__all__, *store.__all__]

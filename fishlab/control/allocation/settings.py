@@ -7,6 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from fishlab.config import Bound, check_bounds, schema_keys
 from fishlab.params import ParameterError, data_path, load_toml_table
 
 __all__ = ["AllocationSettings"]
@@ -65,6 +66,24 @@ _INTEGERS = {
 # bounds of the tie-break band (decision 8, docs/design/allocation.md): beyond 10 % of the cost the
 # band no longer holds "nearly equal" optima of (39)
 _TIE_BOUNDS = {"tie_rel_tol": (0.0, 0.1), "tie_abs_tol": (0.0, 1e-3), "tie_floor_level": (0.0, 1.0)}
+
+# Plausibility bounds (checked by from_toml after __post_init__): grid sizes, iteration counts and
+# populations that a solve within t_s can afford, positive weights and tolerances.
+_BOUNDS = {
+    **{k: Bound(0, 1e9, lo_open=True) for k in ("q_x", "q_y", "q_w")},
+    "ga_population_size": Bound(4, 10000, integer=True), "ga_generations": Bound(1, 100000, integer=True),
+    "ga_seed": Bound(0, 2**63, integer=True), "ga_crossover_eta": Bound(0, 1000, lo_open=True),
+    "ga_crossover_prob": Bound(0, 1), "ga_mutation_eta": Bound(0, 1000, lo_open=True),
+    **{k: Bound(3, 1001, integer=True) for k in ("fast_n_zeta", "fast_n_amplitude", "fast_n_zeta_scaled",
+                                                   "fast_n_amplitude_scaled", "ref_n_zeta", "ref_n_amplitude",
+                                                   "ref_n_model_scaled")},
+    **{k: Bound(1, 100, integer=True) for k in ("fast_n_polish", "ref_n_polish")},
+    **{k: Bound(0, 100, integer=True) for k in ("fast_n_extra", "fast_n_correction")},
+    **{k: Bound(1, 10000, integer=True) for k in ("fast_max_iter", "fast_inner_iter", "fast_profile_iter")},
+    "fast_zeta_tol": Bound(0, 1, lo_open=True), "scipy_popsize": Bound(2, 1000, integer=True),
+    "scipy_maxiter": Bound(1, 100000, integer=True), "scipy_tol": Bound(0, 1, lo_open=True),
+    "tie_n_starts": Bound(0, 100, integer=True), "tie_max_iter": Bound(1, 10000, integer=True),
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -163,7 +182,10 @@ class AllocationSettings:
     @classmethod
     def from_toml(cls, path) -> AllocationSettings:
         """Load a file laid out like ``data/allocation.toml``."""
-        return cls(**load_toml_table(path, _SCHEMA), source=str(path))
+        values = load_toml_table(path, _SCHEMA)
+        settings = cls(**values, source=str(path))
+        check_bounds(path, values, _BOUNDS, schema_keys(_SCHEMA))
+        return settings
 
     @classmethod
     def paper(cls) -> AllocationSettings:
