@@ -174,6 +174,23 @@ def fast_options(settings: AllocationSettings) -> kernels.FastOptions:
                                s.fast_n_extra, s.fast_profile_iter)  # fmt: skip
 
 
+def _repolish(ctx: ProblemContext, model, p, settings: AllocationSettings) -> np.ndarray:
+    """Further rounds of the 3-D polish for the identified K in closed form, each kept only if the
+    cost drops: the iteration budget the defect correction gives an interpolated K (its rounds
+    re-polish), which the flat valley of an exactly producible target needs to reach its floor."""
+    work = kernels.make_work()
+    lo = np.array([0.0, 0.0, ctx.zeta_min])
+    hi = np.array([ctx.amp_max**2, ctx.amp_max**2, ctx.zeta_max])
+    f = kernels.cost(p, model, work)
+    for _ in range(settings.fast_n_correction):
+        q = p.copy()
+        f_q = kernels.polish(q, lo, hi, model, settings.fast_max_iter, work, 1e-15)
+        if not f_q < f:
+            break
+        p, f = q, f_q
+    return p
+
+
 def _same_point(a, b) -> bool:
     """Whether two points ``(a, b, zeta)`` coincide to 1e-6 relative (1e-9 absolute)."""
     return all(abs(float(a[i]) - float(b[i])) <= 1e-9 + 1e-6 * abs(float(b[i])) for i in range(3))
@@ -199,6 +216,8 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
     p = out[:3].copy()
     if not tables.exact:
         p = defect_correction(ctx, tables, p, v, w, settings)
+    elif not tables.unit:
+        p = _repolish(ctx, model, p, settings)
     i, j, k = int(out[3]), int(out[4]), int(out[5])
     grid_cost = float(np.dot(w, (tables.right[i, j] + tables.left[i, k] - v) ** 2))
     if not (tie_break and tiebreak.enabled(settings)):
