@@ -485,6 +485,8 @@ def test_free_bias_arguments():
         allocate([0.01, 0, 0], ROBOT, bias="free", solver="ga")
     with pytest.raises(ParameterError, match="gamma0R"):
         FinCommand(0.1, 0.1, 2.0, 0.0, gamma0R=4.0)
+    with pytest.raises(ParameterError, match="gamma0L"):
+        FinCommand(0.1, 0.1, 2.0, 0.0, gamma0L=-0.1)
     assert FinCommand(0.1, 0.2, 2.0).beats(ROBOT) == BeatPair(ROBOT.beat(0.1, 2.0), ROBOT.beat(0.2, 2.0))
 
 

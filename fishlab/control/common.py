@@ -46,8 +46,8 @@ class FinCommand:
                 raise ParameterError(f"FinCommand.{name} = {value!r} must be a finite number")
         for name in ("gamma0R", "gamma0L"):
             value = getattr(self, name)
-            if value is not None and (not isinstance(value, int | float) or not 0.0 < value < math.pi):
-                raise ParameterError(f"FinCommand.{name} = {value!r} must be None or in (0, pi) rad")
+            if value is not None and (not isinstance(value, int | float) or not 0.0 <= value <= math.pi):
+                raise ParameterError(f"FinCommand.{name} = {value!r} must be None or in [0, pi] rad")
         if self.gamma_AR < 0 or self.gamma_AL < 0:
             raise ParameterError("FinCommand amplitudes must be >= 0 rad")
         if self.zeta <= 0:

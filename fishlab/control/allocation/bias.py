@@ -153,6 +153,9 @@ def solve_free_bias(ctx: ProblemContext, v, w, settings: AllocationSettings, t_s
     j_min, x, zeta, cost = best
     if tie_break and tiebreak.enabled(settings):
         x = _least_amplitude(x, cost, inputs_of[zeta], tiebreak.band(j_min, settings), j_min, bounds, sweep)
+    for i in (0, 2):  # a still fin's bias does nothing: it rests at the fixed bias
+        if x[i] == 0.0:
+            x[i + 1] = ctx.gamma0
     u = free_bias_inputs(ctx, x[0], x[2], zeta, x[1], x[3])
     u.setflags(write=False)
     f = float(np.dot(w, (u - v) ** 2))
