@@ -43,6 +43,12 @@ class Allocation:
         Wall-clock seconds of the whole call.
     solver : str
         ``"fast"``, ``"ga"``, ``"scipy"`` or ``"reference"``.
+    min_cost : float
+        The least cost (39) the solver found; ``cost`` exceeds it (by at most the band of
+        ``[tie_break]``, decision 8) when a solution of smaller amplitude was preferred.
+    gamma0R, gamma0L : float or None
+        Biases in rad chosen by the free-bias allocation (``bias="free"``, beyond the paper);
+        None: the fixed bias of the call (the paper's problem).
     """
 
     gamma_AR: float
@@ -52,10 +58,14 @@ class Allocation:
     u: np.ndarray
     solve_time: float
     solver: str
+    min_cost: float = math.nan
+    gamma0R: float | None = None
+    gamma0L: float | None = None
 
     def command(self) -> FinCommand:
-        """This allocation as a :class:`fishlab.control.common.FinCommand`."""
-        return FinCommand(self.gamma_AR, self.gamma_AL, self.zeta_f, self.solve_time)
+        """This allocation as a :class:`fishlab.control.common.FinCommand` (with its biases if free)."""
+        return FinCommand(self.gamma_AR, self.gamma_AL, self.zeta_f, self.solve_time,
+                          self.gamma0R, self.gamma0L)  # fmt: skip
 
 
 # --- the problem (39) for one robot / bias / period / scaling -----------------------------------
@@ -81,6 +91,8 @@ class ProblemContext:
         # the amplitude bound of section IV-B, tightened if a non-default bias would sweep the fin
         # outside the servo range (never the case for the paper's 45 deg bias and 40 deg bound)
         self.amp_max = min(robot.amplitude_max, gamma0 - robot.servo_min, robot.servo_max - gamma0)
+        # with free biases (beyond the paper) the servo range bounds each fin's sweep instead
+        self.amp_max_free = robot.amplitude_max
         self.zeta_min = robot.zeta_min
         self.zeta_max = robot.zeta_max
         self.cache: dict = {}
@@ -132,11 +144,12 @@ class ProblemContext:
             min(max(float(zeta), self.zeta_min), self.zeta_max),
         )
 
-    def finish(self, amp_r, amp_l, zeta, v, w, solver, t_start) -> Allocation:
+    def finish(self, amp_r, amp_l, zeta, v, w, solver, t_start, min_cost=None) -> Allocation:
         """The returned :class:`Allocation`, with the realised ``u`` of the (clipped) beats.
 
         ``u`` is eq. (19)-(21) exactly as :func:`fishlab.model.fin_inputs` computes it for the
         returned beats (same function, same operations; the tests check equality).
+        ``min_cost`` None: the cost of these beats.
         """
         amp_r, amp_l, zeta = self.clip(amp_r, amp_l, zeta)
         if self.scaling is None:  # one call for both fins; the same sums as fin_inputs
@@ -148,7 +161,8 @@ class ProblemContext:
             u = self.inputs(amp_r, amp_l, zeta)[0]
         u.setflags(write=False)
         cost = float(np.dot(w, (u - v) ** 2))
-        return Allocation(amp_r, amp_l, zeta, cost, u, time.perf_counter() - t_start, solver)
+        min_cost = cost if min_cost is None else min(float(min_cost), cost)
+        return Allocation(amp_r, amp_l, zeta, cost, u, time.perf_counter() - t_start, solver, min_cost)
 
     def beats(self, allocation: Allocation) -> BeatPair:
         """The fin beats of an allocation (this context's bias and period)."""
