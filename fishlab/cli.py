@@ -320,11 +320,11 @@ def _scaling(value: str):
         return "default"
     if value == "unit":
         return None
-    from fishlab.scaling import load_scaling
+    from fishlab.scaling import controller_scaling
 
     path = _existing_file("--scaling", value)
     try:
-        return load_scaling(path)
+        return controller_scaling(path)
     except (ValueError, OSError) as exc:
         raise UsageError(f"--scaling {value}: {exc}") from None
 

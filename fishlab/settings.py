@@ -148,6 +148,7 @@ _SCHEMA: dict[str, dict[str, str]] = {
     "initial_conditions": {"position_std": "init_position_std", "heading_std_deg": "init_heading_std"},
     "metrics": {"steady_state_window": "steady_state_window", "bound_tolerance_deg": "bound_tolerance"},
     "experiment": {"trials": "trials"},
+    "controller_scaling": {"min_heldout_r2": "scaling_min_heldout_r2"},
 }
 _DEGREES = ("paper_psi0", "init_heading_std", "bound_tolerance")
 # Plausibility bounds in the file's units (checked by from_toml after the relations of
@@ -168,6 +169,7 @@ _BOUNDS = {
     "frame_noise_std": Bound(0, 100, "grey levels"), "frame_blur_sigma": Bound(0, 20, "px"),
     "init_position_std": Bound(0, 1, "m"), "init_heading_std": Bound(0, 180, "deg"),
     "steady_state_window": Bound(0, 3600, "s", lo_open=True), "trials": Bound(1, 1000, integer=True),
+    "scaling_min_heldout_r2": Bound(0, 1),
 }  # fmt: skip
 _SOURCE = {name: (sec, key) for sec, keys in _SCHEMA.items() for key, name in keys.items()}
 # the tank's size has one source, the camera file (data/camera.toml, [tank])
@@ -204,6 +206,8 @@ class ExperimentConfig:
     frame_noise_std : grey levels.  frame_blur_sigma : px (``measurement="frames"``).
     init_position_std : m.  init_heading_std : rad.
     steady_state_window : s.  bound_tolerance : rad (fins at the amplitude bound).  trials : -.
+    scaling_min_heldout_r2 : -, the held-out R^2 a scaling function needs to enter the controllers
+        (``fishlab.scaling.controller_scaling``; the others are the printed form, K = 1).
     The camera (frame rate, noise, dropouts) is :class:`fishlab.identification.observer.CameraModel`.
     source : str, the file the values came from.
     """
@@ -247,6 +251,7 @@ class ExperimentConfig:
     steady_state_window: float
     bound_tolerance: float
     trials: float
+    scaling_min_heldout_r2: float
     loop: LoopOptions
     loop_paper_literal: LoopOptions
     source: str = "<ExperimentConfig>"

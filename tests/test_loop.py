@@ -300,7 +300,7 @@ def test_scaling_has_no_silent_fallback(monkeypatch):
     def broken():
         raise ModuleNotFoundError("no scaling")
 
-    monkeypatch.setattr(sim, "default_scaling", broken)
+    monkeypatch.setattr(sim, "controller_scaling", broken)
     with pytest.raises(ModuleNotFoundError):
         sim.resolve_scaling("identified")
     assert sim.resolve_scaling("unit") == (None, "K = 1 (unscaled)")

@@ -81,7 +81,7 @@ from fishlab.model import (
 )
 from fishlab.params import FinBeat, RobotParams
 from fishlab.reference import Reference, paper_reference
-from fishlab.scaling import default_scaling
+from fishlab.scaling import controller_scaling
 from fishlab.settings import ExperimentConfig, LoopOptions, experiment_config
 
 __all__ = [
@@ -109,8 +109,9 @@ CONTROLLERS = ("backstepping", "pid")
 PLANT_MODELS = ("plant", "averaged")
 #: Measurement chains: camera model noise (default), exact poses, rendered frames + tracker.
 MEASUREMENTS = ("camera", "exact", "frames")
-#: The default ``scaling`` argument: the identified scaling functions
-#: (``fishlab.scaling.default_scaling()``, ``data/scaling.toml``).
+#: The default ``scaling`` argument: the identified scaling functions as the controllers use them
+#: (``fishlab.scaling.controller_scaling()``: ``data/scaling.toml``, a component whose fit fails
+#: its held-out validation replaced by K = 1).
 DEFAULT_SCALING = "identified"
 #: What :func:`resolve_scaling` reports as the kind of scaling a trial used (``Trial.info``).
 SCALING_KINDS = ("identified", "unit", "custom", "none", "controller")
@@ -136,7 +137,7 @@ def scaling_kind(scaling=DEFAULT_SCALING) -> str:
 def resolve_scaling(scaling=DEFAULT_SCALING):
     """``(scaling_object_or_None, description)`` for :func:`run_trial`'s ``scaling`` argument.
 
-    ``"identified"``: ``fishlab.scaling.default_scaling()`` (``data/scaling.toml``; an error if it
+    ``"identified"``: ``fishlab.scaling.controller_scaling()`` (``data/scaling.toml``; an error if it
     cannot be loaded, never a silent K = 1). ``None`` or ``"unit"``: K = 1. Anything else is
     used as the scaling object (``factors(beat, side)``).
     """
@@ -144,7 +145,8 @@ def resolve_scaling(scaling=DEFAULT_SCALING):
     if kind == "unit":
         return None, "K = 1 (unscaled)"
     if kind == "identified":
-        return default_scaling(), "identified (fishlab.scaling.default_scaling())"
+        scaling = controller_scaling()
+        return scaling, f"identified (fishlab.scaling.controller_scaling(): {scaling.source})"
     return scaling, repr(scaling)
 
 

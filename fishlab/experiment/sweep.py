@@ -414,15 +414,15 @@ def _scaling(name: str):
     """``run_trial``'s ``scaling`` argument for a spec's scaling name."""
     if name in SCALINGS:
         return name
-    from fishlab.scaling import VARIANTS, load_scaling, variant_scaling_file
+    from fishlab.scaling import VARIANTS, controller_scaling, variant_scaling_file
 
     if name in VARIANTS:
-        return load_scaling(variant_scaling_file(name))
+        return controller_scaling(variant_scaling_file(name))
     path = Path(name)
     if not path.is_file():
         raise ValueError(f"scaling {name!r} is neither {SCALINGS}, a robot variant {sorted(VARIANTS)}, "
                          "nor a scaling file")  # fmt: skip
-    return load_scaling(path)
+    return controller_scaling(path)
 
 
 @lru_cache(maxsize=256)

@@ -634,9 +634,9 @@ class Session:
 
         if controller == "backstepping":
             if isinstance(scaling, str) and scaling == "default":
-                from fishlab.scaling import default_scaling
+                from fishlab.scaling import controller_scaling
 
-                scaling = default_scaling()
+                scaling = controller_scaling()
             return Backstepping(self.robot, scaling=scaling, sample_time=self.config.sample_time)
         if controller == "pid":
             return PID(self.robot, sample_time=self.config.sample_time)

@@ -28,7 +28,10 @@ it prints none. Here the same two steps are done with a method that needs no opt
    the floor keeps the run from dominating, so it is fitted in absolute (acceleration) terms.
 
 The result is stored with its provenance in ``data/scaling.toml``; :func:`default_scaling` loads it
-(the simulator, the allocation and the live session use it by default). Regenerate it with
+as fitted. What the controllers use (the simulator and the live session by default) is
+:func:`controller_scaling`: the identified functions whose held-out R^2 reaches
+``[controller_scaling] min_heldout_r2`` of ``data/experiment.toml``, the printed form (K = 1) for the
+others (on Table I's file ``K_m``, whose fit explains none of the held-out runs). Regenerate it with
 ``python -m fishlab.scaling --write`` (deterministic; ``--check`` compares a fresh identification
 with the committed file).
 
@@ -50,7 +53,8 @@ What the modules hold:
 * :mod:`.fit` — point values, features, the regression, :class:`IdentifiedScaling`, evaluation
   and validation;
 * :mod:`.store` — the ``data/scaling*.toml`` files: :func:`scaling_toml`, :func:`write_scaling`,
-  :func:`load_scaling`, :func:`default_scaling`, :data:`VARIANTS`, :func:`variant_scaling_file`;
+  :func:`load_scaling`, :func:`default_scaling`, :func:`controller_scaling`, :data:`VARIANTS`,
+  :func:`variant_scaling_file`;
 * :mod:`.cli` — ``python -m fishlab.scaling``.
 
 May import: the core (:mod:`fishlab.params`, :mod:`fishlab.fins`, :mod:`fishlab.model`,

@@ -21,8 +21,10 @@ from fishlab.scaling.fit import (
 )
 from fishlab.scaling.steady import ScalingGrid, default_grid, heldout_grid, plant_steady_state
 
-__all__ = ["SCALING_FILE", "VARIANTS", "scaling_toml", "write_scaling", "load_scaling", "default_scaling",
-           "variant_robot", "variant_scaling_file", "is_shipped_data"]  # fmt: skip
+__all__ = [
+    "SCALING_FILE", "VARIANTS", "scaling_toml", "write_scaling", "load_scaling", "default_scaling",
+    "controller_scaling", "heldout_r2", "variant_robot", "variant_scaling_file", "is_shipped_data",
+]  # fmt: skip
 
 #: The committed scaling functions.
 SCALING_FILE = data_path("scaling.toml")
@@ -230,6 +232,47 @@ def load_scaling(path=None) -> IdentifiedScaling:
 def default_scaling() -> IdentifiedScaling:
     """The committed scaling (``data/scaling.toml``), loaded once per process."""
     return load_scaling()
+
+
+def heldout_r2(path=None) -> dict[str, float]:
+    """``{component: R^2}`` of a scaling file's held-out runs (``[statistics_heldout]``)."""
+    path = SCALING_FILE if path is None else Path(path)
+    stats = _load_raw(path)["statistics_heldout"]
+    return {c: float(stats[f"{c}_r2"]) for c in COMPONENTS}
+
+
+def controller_scaling(path=None, min_heldout_r2: float | None = None) -> IdentifiedScaling:
+    """The scaling the controllers use: a file's identified functions that pass validation.
+
+    A component (``K_fx``, ``K_fy``, ``K_m``) whose held-out R^2 (:func:`heldout_r2`, the fit's
+    prediction of steady states it was not fitted to) is below ``min_heldout_r2`` explains none of
+    the plant's behaviour and is replaced by the printed form (11)-(13), ``K = 1``
+    (:meth:`IdentifiedScaling.with_unit`); the others are kept as identified. ``min_heldout_r2``
+    defaults to ``[controller_scaling] min_heldout_r2`` of ``data/experiment.toml`` (0.5); 0 keeps
+    every component. On the shipped files this replaces Table I's ``K_m`` (held-out R^2 0.016)
+    and nothing of the slender-body variant's (docs/design.md, decision 12).
+
+    Parameters
+    ----------
+    path : path-like, optional
+        A scaling file (default ``data/scaling.toml``).
+    min_heldout_r2 : float in [0, 1], optional
+    """
+    if min_heldout_r2 is None:
+        from fishlab.settings import ExperimentConfig
+
+        min_heldout_r2 = ExperimentConfig.default().scaling_min_heldout_r2
+    if not 0.0 <= min_heldout_r2 <= 1.0:
+        raise ValueError(f"controller_scaling: min_heldout_r2 = {min_heldout_r2!r} must be in [0, 1]")
+    path = SCALING_FILE if path is None else Path(path)
+    return _controller_scaling(path.resolve(), float(min_heldout_r2))
+
+
+@functools.cache
+def _controller_scaling(path: Path, min_heldout_r2: float) -> IdentifiedScaling:
+    scaling = load_scaling(path)
+    failed = [c for c, r2 in heldout_r2(path).items() if r2 < min_heldout_r2]
+    return scaling.with_unit(*failed) if failed else scaling
 
 
 def variant_robot(variant: str, robot: RobotParams | None = None) -> RobotParams:
