@@ -344,3 +344,38 @@ def test_cli_never_overwrites_the_shipped_files(tmp_path, args, capsys):
         sc.write_scaling(DATA_DIR / "scaling.toml", RobotParams.from_toml(robot_file), quick=True)
     with pytest.raises(ValueError, match="give a path"):
         sc.write_scaling(None, RobotParams.from_toml(robot_file), quick=True)
+
+
+def test_controller_scaling_keeps_only_validated_functions(tmp_path):
+    # Table I's file: K_m fails its held-out validation (R^2 ~ 0.02), K_fx and K_fy pass
+    r2 = sc.heldout_r2()
+    assert r2["K_m"] < 0.5 <= min(r2["K_fx"], r2["K_fy"])
+    used = sc.controller_scaling()
+    fitted = sc.default_scaling()
+    assert used.coefficients[:2] == fitted.coefficients[:2]
+    assert used.coefficients[2] == (1.0,) + (0.0,) * (len(sc.FEATURES) - 1)
+    assert used.source.endswith("with K_m = 1")
+    # bound 0 keeps every function; bound 1 replaces every one
+    assert sc.controller_scaling(min_heldout_r2=0.0).coefficients == fitted.coefficients
+    assert all(row[0] == 1.0 and not any(row[1:])
+               for row in sc.controller_scaling(min_heldout_r2=1.0).coefficients)
+    # the variant's three functions all pass
+    variant = sc.variant_scaling_file("slender_body_yaw")
+    assert sc.controller_scaling(variant).coefficients == sc.load_scaling(variant).coefficients
+    # the rule reads the file it is given: lower K_fy's held-out R^2 in a copy
+    text = sc.SCALING_FILE.read_text()
+    copy = tmp_path / "scaling.toml"
+    copy.write_text(re.sub(r"(\[statistics_heldout\][^\[]*?K_fy_r2 = )[0-9.e-]+", r"\g<1>0.1", text))
+    assert sc.controller_scaling(copy).source.endswith("with K_fy, K_m = 1")
+    with pytest.raises(ValueError, match="min_heldout_r2"):
+        sc.controller_scaling(min_heldout_r2=1.5)
+
+
+def test_controller_scaling_bound_is_validated(tmp_path):
+    from fishlab.settings import ExperimentConfig
+
+    text = (DATA_DIR / "experiment.toml").read_text()
+    bad = tmp_path / "experiment.toml"
+    bad.write_text(text.replace("min_heldout_r2 = 0.5", "min_heldout_r2 = 2.0"))
+    with pytest.raises(ParameterError, match=r"controller_scaling.*min_heldout_r2"):
+        ExperimentConfig.from_toml(bad)
