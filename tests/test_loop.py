@@ -305,6 +305,19 @@ def test_scaling_has_no_silent_fallback(monkeypatch):
         sim.resolve_scaling("identified")
     assert sim.resolve_scaling("unit") == (None, "K = 1 (unscaled)")
     assert sim.scaling_kind("identified") == "identified" and sim.scaling_kind(None) == "unit"
+    assert sim.scaling_kind("fitted") == "fitted"
+    with pytest.raises(ValueError, match="scaling must be"):
+        sim.scaling_kind("validated")
+
+
+def test_identified_scaling_is_the_validated_one_and_fitted_is_the_raw_fit():
+    from fishlab.scaling import controller_scaling, default_scaling
+
+    used, text = sim.resolve_scaling("identified")
+    assert used is controller_scaling() and "K_m = 1" in text
+    fitted, text = sim.resolve_scaling("fitted")
+    assert fitted is default_scaling() and "fitted" in text
+    assert used.coefficients[:2] == fitted.coefficients[:2] and used.coefficients[2] != fitted.coefficients[2]
 
 
 def test_named_controllers_record_their_scaling():
@@ -326,6 +339,7 @@ def test_ablation_cases():
     assert by["latency_one_beat"].loop.latency_s == EARLIER.latency_s
     assert by["servo_4v8"].run_kwargs()["servo"].supply_voltage == 4.8
     assert by["unit_scaling"].run_kwargs()["scaling"] == "unit"
+    assert by["fitted_scaling"].run_kwargs()["scaling"] == "fitted"
     assert by["boundary_pose"].loop == DEFAULT.with_values(feedback="beat_average_velocity")
     assert len(ab.ablation_cases(sensitivity=False)) == 10
 

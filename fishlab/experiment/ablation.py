@@ -12,7 +12,8 @@ The default loop (``[loop]`` of ``data/experiment.toml``) departs from the earli
 changes (the default), the default with each change removed, and sensitivity rows of the default
 (the paper's 0.35 s solve time as latency, which with beat-start samples delays every command by
 one beat; servos at 4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1
-instead of the identified scaling). :func:`run_ablation` runs
+instead of the identified scaling; every identified function as fitted, Table I's ``K_m`` included,
+instead of the validated ones of decision 12). :func:`run_ablation` runs
 both controllers on each row (same seeds for every row) and keeps the means over trials of every
 metric of :meth:`fishlab.experiment.simulation.Trial.metrics`, their standard deviations over
 trials, the values of the paper's claims (:func:`fishlab.experiment.claims.claim_values`) and the
@@ -62,7 +63,7 @@ class AblationCase:
     key : str
         ``"earlier"``, ``"only_<change>"``, ``"default"``, ``"without_<change>"``, or a
         sensitivity key (``"latency_one_beat"``, ``"servo_4v8"``, ``"boundary_pose"``,
-        ``"unit_scaling"``).
+        ``"unit_scaling"``, ``"fitted_scaling"``).
     label : str
     kind : str
         One of :data:`KINDS`.
@@ -70,7 +71,8 @@ class AblationCase:
     change : str
         The :data:`CHANGES` key of a ``"single"`` or ``"without"`` row, else ``""``.
     scaling : str
-        ``"identified"`` or ``"unit"`` (the backstepping controller's scaling).
+        ``"identified"``, ``"fitted"`` or ``"unit"`` (the backstepping controller's scaling, see
+        :func:`fishlab.experiment.simulation.resolve_scaling`).
     servo_voltage : float
         V; NaN: the file's (``data/plant.toml``).
     """
@@ -120,6 +122,8 @@ def ablation_cases(default: LoopOptions | None = None, earlier: LoopOptions | No
                          "sensitivity", default.with_values(feedback="beat_average_velocity")),
             AblationCase("unit_scaling", "default loop, backstepping with K = 1", "sensitivity", default,
                          scaling="unit"),
+            AblationCase("fitted_scaling", "default loop, backstepping with every identified function "
+                         "(K_m as fitted)", "sensitivity", default, scaling="fitted"),
         ]  # fmt: skip
     return cases
 

@@ -81,7 +81,7 @@ from fishlab.model import (
 )
 from fishlab.params import FinBeat, RobotParams
 from fishlab.reference import Reference, paper_reference
-from fishlab.scaling import controller_scaling
+from fishlab.scaling import controller_scaling, default_scaling
 from fishlab.settings import ExperimentConfig, LoopOptions, experiment_config
 
 __all__ = [
@@ -114,7 +114,7 @@ MEASUREMENTS = ("camera", "exact", "frames")
 #: its held-out validation replaced by K = 1).
 DEFAULT_SCALING = "identified"
 #: What :func:`resolve_scaling` reports as the kind of scaling a trial used (``Trial.info``).
-SCALING_KINDS = ("identified", "unit", "custom", "none", "controller")
+SCALING_KINDS = ("identified", "fitted", "unit", "custom", "none", "controller")
 
 _EPS = 1e-9
 
@@ -122,13 +122,16 @@ _EPS = 1e-9
 # --- set-up helpers ---------------------------------------------------------------------------
 def scaling_kind(scaling=DEFAULT_SCALING) -> str:
     """Which kind of scaling :func:`run_trial`'s ``scaling`` argument is: ``"identified"``,
-    ``"unit"`` (K = 1) or ``"custom"`` (a Scaling object); raises ``ValueError`` otherwise."""
+    ``"fitted"``, ``"unit"`` (K = 1) or ``"custom"`` (a Scaling object); raises ``ValueError``
+    otherwise."""
     if scaling is None or (isinstance(scaling, str) and scaling == "unit"):
         return "unit"
     if isinstance(scaling, str):
-        if scaling != DEFAULT_SCALING:
-            raise ValueError(f"scaling must be 'identified', 'unit', None or a Scaling, got {scaling!r}")
-        return "identified"
+        if scaling not in (DEFAULT_SCALING, "fitted"):
+            raise ValueError(
+                f"scaling must be 'identified', 'fitted', 'unit', None or a Scaling, got {scaling!r}"
+            )
+        return scaling
     if not hasattr(scaling, "factors"):
         raise ValueError("scaling must provide factors(beat, side)")
     return "custom"
@@ -138,8 +141,10 @@ def resolve_scaling(scaling=DEFAULT_SCALING):
     """``(scaling_object_or_None, description)`` for :func:`run_trial`'s ``scaling`` argument.
 
     ``"identified"``: ``fishlab.scaling.controller_scaling()`` (``data/scaling.toml``; an error if it
-    cannot be loaded, never a silent K = 1). ``None`` or ``"unit"``: K = 1. Anything else is
-    used as the scaling object (``factors(beat, side)``).
+    cannot be loaded, never a silent K = 1): the identified functions that pass their held-out
+    validation, K = 1 for the others (design record, decision 12). ``"fitted"``: every identified
+    function as fitted, ``fishlab.scaling.default_scaling()`` (for comparison). ``None`` or
+    ``"unit"``: K = 1. Anything else is used as the scaling object (``factors(beat, side)``).
     """
     kind = scaling_kind(scaling)
     if kind == "unit":
@@ -147,6 +152,8 @@ def resolve_scaling(scaling=DEFAULT_SCALING):
     if kind == "identified":
         scaling = controller_scaling()
         return scaling, f"identified (fishlab.scaling.controller_scaling(): {scaling.source})"
+    if kind == "fitted":
+        return default_scaling(), "fitted (fishlab.scaling.default_scaling(), every function as identified)"
     return scaling, repr(scaling)
 
 
