@@ -36,8 +36,14 @@ K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
 #: (4, 4) interpolation weights, ``ws`` (31, 3) vectors and 3x3 matrices of the Newton steps
-#: (rows 0-26 :func:`polish`, 27-30 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix.
-Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a"])
+#: (rows 0-26 :func:`polish`, 27-30 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
+#: ``zc`` (2, :data:`_ZC_SIZE`) the quantities of one zeta (:func:`_zeta_terms`; row 0 at the
+#: current point, row 1 at the zeta of a finite-difference step).
+Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
+
+#: Length of a :func:`_zeta_terms` row: ``(zeta, h, dh, k, dk, log zeta, g, |g|, sign g)`` and, for
+#: :data:`K_POLY`, seven products of the coefficients with the zeta-only features per component.
+_ZC_SIZE = 9 + 7 * 3
 
 #: Options of :func:`fast_solve` (see ``[fast]`` of ``data/allocation.toml``).
 FastOptions = namedtuple(
@@ -58,10 +64,79 @@ def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
 
 def make_work() -> Work:
     """Fresh scratch memory for the kernels."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)),
+                np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
 @numba.njit(cache=True)
+def _new_work():
+    """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)),
+                np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _forget_zeta(zc):
+    """Empty the zeta cache (at each entry point: the model may differ from the last call's)."""
+    zc[0, 0] = np.nan
+    zc[1, 0] = np.nan
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _zeta_terms(z, kmode, kpoly, zc, row):
+    """The quantities of :func:`_residual` that depend on zeta alone, into ``zc[row]`` unless it
+    holds them for this ``z`` already: ``h = (z^2 - 1)/z``, ``dh``, ``k = (1 + z)^2/z``, ``dk``,
+    ``s = log z`` (not for :data:`K_UNIT`) and, for :data:`K_POLY`, ``g = s / ln zeta_max``,
+    ``|g|``, ``sign g`` and the products of the coefficients with them that :func:`poly_k` forms.
+    The same operations in the same order as there: the values are bitwise the same."""
+    c = zc[row]
+    if c[0] == z:
+        return
+    c[0] = z
+    c[1] = (z * z - 1.0) / z
+    c[2] = 1.0 + 1.0 / (z * z)
+    c[3] = (1.0 + z) ** 2 / z
+    c[4] = 1.0 - 1.0 / (z * z)
+    if kmode == K_UNIT:
+        return
+    s = math.log(z)
+    c[5] = s
+    if kmode != K_POLY:
+        return
+    g = s / kpoly[8, 1]
+    ag = abs(g)
+    sg = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+    c[6], c[7], c[8] = g, ag, sg
+    for m in range(3):
+        c3, c4, c5, c6, c7 = kpoly[3, m], kpoly[4, m], kpoly[5, m], kpoly[6, m], kpoly[7, m]
+        base = 9 + 7 * m
+        c[base] = c3 * g
+        c[base + 1] = c4 * ag
+        c[base + 2] = c7 * g * g
+        c[base + 3] = c3 + c4 * sg
+        c[base + 4] = 2.0 * c7 * g
+        c[base + 5] = c5 * g
+        c[base + 6] = c6 * ag
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _poly_k_at(kpoly, c, amp, kbuf, row):
+    """:func:`poly_k` with the zeta-only terms read from a :func:`_zeta_terms` row ``c`` (bitwise
+    the same values)."""
+    a_max, l_max = kpoly[8, 0], kpoly[8, 1]
+    x = min(amp, a_max) / a_max
+    dx = 1.0 / a_max if amp < a_max else 0.0
+    g, ag, sg = c[6], c[7], c[8]
+    for m in range(3):
+        c0, c1, c2, c5, c6 = kpoly[0, m], kpoly[1, m], kpoly[2, m], kpoly[5, m], kpoly[6, m]
+        base = 9 + 7 * m
+        kbuf[row, m] = (c0 + c1 * x + c2 * x * x + c[base] + c[base + 1] + c5 * x * g + c6 * x * ag
+                        + c[base + 2])  # fmt: skip
+        kbuf[row + 1, m] = (c[base + 3] + c5 * x + c6 * x * sg + c[base + 4]) / l_max
+        kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c[base + 5] + c[base + 6]) * dx
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
 def _cubic_weights(t, wbuf, row):
     """Catmull-Rom weights of nodes -1, 0, 1, 2 at ``0 <= t <= 1`` into ``wbuf[row]``, their
     t-derivatives into ``wbuf[row + 1]``."""
@@ -77,7 +152,7 @@ def _cubic_weights(t, wbuf, row):
     wbuf[row + 1, 3] = 0.5 * (3.0 * t2 - 2.0 * t)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _interp_k(table, s, a, grid, kbuf, row, wbuf):
     """Bicubic (Catmull-Rom) interpolant of a padded K table at ``(log zeta, gamma_A = a)``.
 
@@ -108,7 +183,7 @@ def _interp_k(table, s, a, grid, kbuf, row, wbuf):
         kbuf[row + 2, m] /= grid[3]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def poly_k(kpoly, s, amp, kbuf, row):
     """K in closed form (:data:`K_POLY`) at ``(log zeta = s, gamma_A = amp)``: K to ``kbuf[row]``,
     dK/d(log zeta) to ``kbuf[row + 1]``, dK/d(gamma_A) to ``kbuf[row + 2]`` (as :func:`_interp_k`).
@@ -135,34 +210,42 @@ def poly_k(kpoly, s, amp, kbuf, row):
 def residual(p, model, r, jac, work):
     """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
     (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
+    _forget_zeta(work.zc)
     return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
-                     model.kpoly, model.grid, r, jac, work.kbuf, work.wbuf)  # fmt: skip
+                     model.kpoly, model.grid, r, jac, work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
-@numba.njit(cache=True)
-def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf):
-    """:func:`residual` on the unpacked fields: the innermost kernel, called from :func:`polish`'s
-    loop, takes plain arrays (a packed tuple passed by value there costs ~2x in run time)."""
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_k(kmode, table, kpoly, grid, c, amp, kbuf, row, wbuf):
+    """One fin's K, dK/d(log zeta) and dK/da (``a = gamma_A^2``) into ``kbuf[row:row + 3]`` at the
+    zeta of the :func:`_zeta_terms` row ``c`` and ``gamma_A = amp``: the chain rule ``dK/da =
+    dK/dgamma_A / (2 gamma_A)``; the force is O(a), so force * dK/da -> 0 as a -> 0."""
+    if kmode == K_TABLE:
+        _interp_k(table, c[5], amp, grid, kbuf, row, wbuf)
+    else:
+        _poly_k_at(kpoly, c, amp, kbuf, row)
+    for m in range(3):
+        kbuf[row + 2, m] = kbuf[row + 2, m] / (2.0 * amp) if amp > 1e-150 else 0.0
+
+
+@numba.njit(cache=True, _nrt=False)
+def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc):
+    """:func:`residual` on the unpacked fields, the zeta-only quantities from the cache ``zc`` (row 0,
+    :func:`_zeta_terms`). The hot loops (:func:`polish`, :func:`_second_order_fd`) inline
+    :func:`_residual_z` instead; a call with a dozen arrays costs as much as the arithmetic."""
+    return _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, row):
+    """:func:`_residual` with the zeta-only quantities in row ``row`` of the cache ``zc``."""
     a, b, z = p[0], p[1], p[2]
-    h = (z * z - 1.0) / z
-    dh = 1.0 + 1.0 / (z * z)
-    k = (1.0 + z) ** 2 / z
-    dk = 1.0 - 1.0 / (z * z)
+    _zeta_terms(z, kmode, kpoly, zc, row)
+    c = zc[row]
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
     if kmode != K_UNIT:
-        # K(gamma_A, log zeta): chain rule dK/da = dK/dgamma_A / (2 gamma_A); the force is
-        # O(a), so force * dK/da -> 0 as a -> 0
-        s = math.log(z)
-        amp_a = math.sqrt(max(a, 0.0))
-        amp_b = math.sqrt(max(b, 0.0))
-        if kmode == K_TABLE:
-            _interp_k(k_right, s, amp_a, grid, kbuf, 0, wbuf)
-            _interp_k(k_left, s, amp_b, grid, kbuf, 3, wbuf)
-        else:
-            poly_k(kpoly, s, amp_a, kbuf, 0)
-            poly_k(kpoly, s, amp_b, kbuf, 3)
-        for m in range(3):
-            kbuf[2, m] = kbuf[2, m] / (2.0 * amp_a) if amp_a > 1e-150 else 0.0
-            kbuf[5, m] = kbuf[5, m] / (2.0 * amp_b) if amp_b > 1e-150 else 0.0
+        _fin_k(kmode, k_right, kpoly, grid, c, math.sqrt(max(a, 0.0)), kbuf, 0, wbuf)
+        _fin_k(kmode, k_left, kpoly, grid, c, math.sqrt(max(b, 0.0)), kbuf, 3, wbuf)
     f = 0.0
     for m in range(3):
         sign = 1.0 if m == 0 else -1.0
@@ -195,7 +278,7 @@ def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbu
     return f
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _solve_small(mat, rhs, free, out, A):
     """Solve ``mat x = rhs`` on the free variables (``x = 0`` on the others) by Gaussian
     elimination with partial pivoting; ``A`` is a (3, 4) scratch array. False if singular."""
@@ -229,7 +312,7 @@ def _solve_small(mat, rhs, free, out, A):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _second_order_unit(p, r, sq_w, coef, free, H):
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (K = 1, analytic) to ``H`` on the free variables."""
     a, b, z = p[0], p[1], p[2]
@@ -269,24 +352,100 @@ def _second_order_unit(p, r, sq_w, coef, free, H):
         H[2, 2] += s_zz
 
 
-@numba.njit(cache=True)
-def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo, hi, q,
-                     r_tmp, j_plus, j_minus, H):  # fmt: skip
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_jacobian(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2, col_x, col_z,
+                  with_z):  # fmt: skip
+    """The Jacobian columns of :func:`_residual` that one fin's squared amplitude ``x`` changes (the
+    right fin, ``left`` False, or the left one), with the other fin as it is: ``col_x[m]`` (d/dx)
+    and, ``with_z``, ``col_z[m]`` (d/dzeta) from the other fin's terms at the current point (right
+    fin varied: ``o1 = f_z K_l``, ``o2 = f K_l,s / zeta`` of the left fin; left fin varied: ``o1``
+    the right fin's ``f_z K_r + f K_r,s / zeta``). The same operations in the same order as
+    :func:`_residual`: bitwise its values. ``c`` is the :func:`_zeta_terms` row of ``z``."""
+    row = 3 if left else 0
+    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf)
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
+    for m in range(3):
+        sign = (1.0 if m == 0 else -1.0) if left else 1.0  # 1.0 * y is y: the right fin's form
+        c1h, c2h, c1k, c2k = coef[m, 0, 0], coef[m, 0, 1], coef[m, 1, 0], coef[m, 1, 1]
+        ph = c1h * x + c2h * x * x
+        pk = c1k * x + c2k * x * x
+        f = sign * (h * ph + k * pk)
+        f_x = sign * (h * (c1h + 2.0 * c2h * x) + k * (c1k + 2.0 * c2k * x))
+        kf, kf_s, kf_a = kbuf[row, m], kbuf[row + 1, m], kbuf[row + 2, m]
+        col_x[m] = sq_w[m] * (f_x * kf + f * kf_a)
+        if with_z:
+            f_z = sign * (dh * ph + dk * pk)
+            if left:
+                col_z[m] = sq_w[m] * (o1[m] + f_z * kf + f * kf_s / z)
+            else:
+                col_z[m] = sq_w[m] * (f_z * kf + f * kf_s / z + o1[m] + o2[m])
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_z_terms(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, z, t1, t2):
+    """One fin's terms of the zeta column of :func:`_residual`: ``t1[m] = f_z K``, ``t2[m] =
+    f K_s / zeta`` (bitwise as there)."""
+    row = 3 if left else 0
+    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf)
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
+    for m in range(3):
+        sign = (1.0 if m == 0 else -1.0) if left else 1.0
+        c1h, c2h, c1k, c2k = coef[m, 0, 0], coef[m, 0, 1], coef[m, 1, 0], coef[m, 1, 1]
+        ph = c1h * x + c2h * x * x
+        pk = c1k * x + c2k * x * x
+        f = sign * (h * ph + k * pk)
+        f_z = sign * (dh * ph + dk * pk)
+        t1[m] = f_z * kbuf[row, m]
+        t2[m] = f * kbuf[row + 1, m] / z
+
+
+@numba.njit(cache=True, _nrt=False)
+def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free, lo, hi,
+                     q, r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
     ``1e-7`` of the box) to ``H`` on the free variables; ``q``, ``r_tmp``, ``j_plus``,
-    ``j_minus`` are scratch."""
+    ``j_minus`` are scratch.
+
+    A step in one fin's squared amplitude changes only that fin's terms: they alone are
+    recomputed (:func:`_fin_jacobian`), and the other fin's column, which does not change, gives
+    an exact zero that is not added. A step in zeta recomputes everything (:func:`_residual_z`
+    with the cache row 1). The values added to ``H`` are bitwise those of central differences of
+    full :func:`_residual` calls.
+    """
+    z = p[2]
+    _zeta_terms(z, kmode, kpoly, zc, 0)
+    c = zc[0]
+    with_z = free[2] != 0.0
+    o1, o2 = r_tmp, q  # the other fin's terms of the zeta column (scratch until q is needed)
     for j in range(3):
         if free[j] == 0.0:
             continue
         eps = 1e-7 * (hi[j] - lo[j])
+        if j == 2:
+            for i in range(3):
+                q[i] = p[i]
+            q[2] = p[2] + eps
+            _residual_z(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf, zc,
+                        1)  # fmt: skip
+            q[2] = p[2] - eps
+            _residual_z(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_minus, kbuf, wbuf, zc,
+                        1)  # fmt: skip
+        else:
+            left = j == 1
+            table = k_left if left else k_right
+            if with_z:
+                if left:  # the right fin's f_z K + f K_s / zeta
+                    _fin_z_terms(p[0], False, c, coef, kmode, k_right, kpoly, grid, kbuf, wbuf, z, o1, o2)
+                    for m in range(3):
+                        o1[m] = o1[m] + o2[m]
+                else:
+                    _fin_z_terms(p[1], True, c, coef, kmode, k_left, kpoly, grid, kbuf, wbuf, z, o1, o2)
+            _fin_jacobian(p[j] + eps, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2,
+                          j_plus[:, j], j_plus[:, 2], with_z)  # fmt: skip
+            _fin_jacobian(p[j] - eps, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2,
+                          j_minus[:, j], j_minus[:, 2], with_z)  # fmt: skip
         for i in range(3):
-            q[i] = p[i]
-        q[j] = p[j] + eps
-        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
-        q[j] = p[j] - eps
-        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_minus, kbuf, wbuf)
-        for i in range(3):
-            if free[i] == 0.0:
+            if free[i] == 0.0 or (i != j and i != 2 and j != 2):  # the other fin's column: exact 0
                 continue
             acc = 0.0
             for m in range(3):
@@ -295,7 +454,7 @@ def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, k
             H[j, i] += 0.5 * acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def polish(p, lo, hi, model, max_iter, work, rtol):
     """Bound-constrained damped Newton (Levenberg-Marquardt on the full Hessian) from ``p``.
 
@@ -313,8 +472,9 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     A = work.ws_a
     v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
-    kbuf, wbuf = work.kbuf, work.wbuf
-    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+    kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
+    _forget_zeta(zc)
+    f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
     lm = 1e-6
     for _ in range(max_iter):
         if f == 0.0:
@@ -336,8 +496,8 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
-                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
+                             lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
         accepted = False
         fn = f
@@ -357,7 +517,8 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 continue
             for i in range(3):
                 pn[i] = min(max(p[i] + step[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf)
+            fn = _residual_z(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf, zc,
+                             0)  # fmt: skip
             if fn < f:
                 accepted = True
                 break
@@ -381,8 +542,9 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
 def cost(p, model, work):
     """The model's cost (39) at ``p`` (scratch: rows 0 and 9-11 of ``work.ws``)."""
     ws = work.ws
+    _forget_zeta(work.zc)
     return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
-                     model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf)  # fmt: skip
+                     model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -411,7 +573,7 @@ def _positive_definite(M, free):
 
 @numba.njit(cache=True)
 def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf,
-                  wbuf, j_tol, n_steps):  # fmt: skip
+                  wbuf, zc, j_tol, n_steps):  # fmt: skip
     """Newton steps along the projected ``-grad J`` (free variables not pushed against a bound)
     until ``J(pn) <= j_tol``; ``r``, ``jac`` hold the residuals and Jacobian at ``pn`` on entry and
     are updated. Returns ``J(pn)``."""
@@ -432,7 +594,7 @@ def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k
         step = (fn - j_tol) / gg * 1.0000001
         for i in range(3):
             pn[i] = min(max(pn[i] - step * gr[i], lo[i]), hi[i])
-        fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     return fn
 
 
@@ -452,13 +614,14 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     """
     v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
-    kbuf, wbuf = work.kbuf, work.wbuf
+    kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
+    _forget_zeta(zc)
     r, r_tmp, q, free = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     jac, j_plus, j_minus = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     g, H, M, x, y, d, pn, e = (np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3),
                                np.empty(3), np.empty(3), np.empty(3))  # fmt: skip
     A4 = np.empty((3, 4))
-    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     if not f <= j_tol:
         # back into the band by damped-Newton steps on J (one at a time, stopping inside)
         for i in range(3):
@@ -472,7 +635,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
             return f
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     for _ in range(max_iter):
         s = p[0] + p[1]
         if s <= 0.0:
@@ -497,8 +660,8 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
-                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
+                             lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         # full gradient 2 g, Hessian 2 H: the closed form below uses g and H of J / 2 with the
         # half budget (j_tol - f) / 2, which is the same step
         half = 0.5 * (j_tol - f)
@@ -544,9 +707,10 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         for _ls in range(30):
             for i in range(3):
                 pn[i] = min(max(p[i] + t * d[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
+            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf,
+                           zc)  # fmt: skip
             fn = _back_to_band(pn, fn, r_tmp, j_plus, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left,
-                               kpoly, grid, kbuf, wbuf, j_tol, 3)  # fmt: skip
+                               kpoly, grid, kbuf, wbuf, zc, j_tol, 3)  # fmt: skip
             if fn <= j_tol and pn[0] + pn[1] < s:
                 accepted = True
                 break
@@ -556,7 +720,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         decrease = s - (pn[0] + pn[1])
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
         if decrease <= 1e-12 * s:
             break
     return f
@@ -610,7 +774,7 @@ def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
     ``(a, b, zeta)``.
     """
     n = s_nodes.shape[0]
-    work = Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    work = _new_work()
     q, lo, hi = np.empty(3), np.empty(3), np.empty(3)
     best = np.empty(4)
     best[0], best[1], best[2], best[3] = start[0], start[1], start[2], start[0] + start[1]
@@ -857,7 +1021,7 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     s_nodes, grid = tables.s_nodes, model.grid
     n_polish, n_extra = opts.n_polish, opts.n_extra
     n_z = tables.right.shape[0]
-    work = Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    work = _new_work()
     grid_best = np.empty(4)
     zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT)
     # the n_polish lowest local minima of the profile (a plateau counts once)
