@@ -120,9 +120,9 @@ def _zeta_terms(z, kmode, kpoly, zc, row):
 
 
 @numba.njit(cache=True, _nrt=False, inline="always")
-def _poly_k_at(kpoly, c, amp, kbuf, row):
+def _poly_k_at(kpoly, c, amp, kbuf, row, with_s):
     """:func:`poly_k` with the zeta-only terms read from a :func:`_zeta_terms` row ``c`` (bitwise
-    the same values)."""
+    the same values); dK/d(log zeta) (``kbuf[row + 1]``) only ``with_s``."""
     a_max, l_max = kpoly[8, 0], kpoly[8, 1]
     x = min(amp, a_max) / a_max
     dx = 1.0 / a_max if amp < a_max else 0.0
@@ -132,7 +132,8 @@ def _poly_k_at(kpoly, c, amp, kbuf, row):
         base = 9 + 7 * m
         kbuf[row, m] = (c0 + c1 * x + c2 * x * x + c[base] + c[base + 1] + c5 * x * g + c6 * x * ag
                         + c[base + 2])  # fmt: skip
-        kbuf[row + 1, m] = (c[base + 3] + c5 * x + c6 * x * sg + c[base + 4]) / l_max
+        if with_s:
+            kbuf[row + 1, m] = (c[base + 3] + c5 * x + c6 * x * sg + c[base + 4]) / l_max
         kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c[base + 5] + c[base + 6]) * dx
 
 
@@ -216,14 +217,15 @@ def residual(p, model, r, jac, work):
 
 
 @numba.njit(cache=True, _nrt=False, inline="always")
-def _fin_k(kmode, table, kpoly, grid, c, amp, kbuf, row, wbuf):
+def _fin_k(kmode, table, kpoly, grid, c, amp, kbuf, row, wbuf, with_s=True):
     """One fin's K, dK/d(log zeta) and dK/da (``a = gamma_A^2``) into ``kbuf[row:row + 3]`` at the
     zeta of the :func:`_zeta_terms` row ``c`` and ``gamma_A = amp``: the chain rule ``dK/da =
-    dK/dgamma_A / (2 gamma_A)``; the force is O(a), so force * dK/da -> 0 as a -> 0."""
+    dK/dgamma_A / (2 gamma_A)``; the force is O(a), so force * dK/da -> 0 as a -> 0. Without
+    ``with_s`` the closed form leaves dK/d(log zeta) out."""
     if kmode == K_TABLE:
         _interp_k(table, c[5], amp, grid, kbuf, row, wbuf)
     else:
-        _poly_k_at(kpoly, c, amp, kbuf, row)
+        _poly_k_at(kpoly, c, amp, kbuf, row, with_s)
     for m in range(3):
         kbuf[row + 2, m] = kbuf[row + 2, m] / (2.0 * amp) if amp > 1e-150 else 0.0
 
@@ -278,7 +280,7 @@ def _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, k
     return f
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def _solve_small(mat, rhs, free, out, A):
     """Solve ``mat x = rhs`` on the free variables (``x = 0`` on the others) by Gaussian
     elimination with partial pivoting; ``A`` is a (3, 4) scratch array. False if singular."""
@@ -362,7 +364,7 @@ def _fin_jacobian(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w,
     the right fin's ``f_z K_r + f K_r,s / zeta``). The same operations in the same order as
     :func:`_residual`: bitwise its values. ``c`` is the :func:`_zeta_terms` row of ``z``."""
     row = 3 if left else 0
-    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf)
+    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf, with_z)
     h, dh, k, dk = c[1], c[2], c[3], c[4]
     for m in range(3):
         sign = (1.0 if m == 0 else -1.0) if left else 1.0  # 1.0 * y is y: the right fin's form
@@ -515,8 +517,13 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             if not ok or not descent < 0.0:
                 lm = max(lm * 10.0, 1e-6)
                 continue
+            same = True
             for i in range(3):
                 pn[i] = min(max(p[i] + step[i], lo[i]), hi[i])
+                same = same and pn[i] == p[i]
+            if same:  # the step vanished in rounding: J(pn) is J(p) = f, no descent
+                lm = max(lm * 10.0, 1e-6)
+                continue
             fn = _residual_z(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf, zc,
                              0)  # fmt: skip
             if fn < f:
