@@ -35,8 +35,8 @@ Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "kmode", "k_right", "k_le
 K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
-#: (4, 4) interpolation weights, ``ws`` (31, 3) vectors and 3x3 matrices of the Newton steps
-#: (rows 0-26 :func:`polish`, 27-30 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
+#: (4, 4) interpolation weights, ``ws`` (32, 3) vectors and 3x3 matrices of the Newton steps
+#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
 #: ``zc`` (2, :data:`_ZC_SIZE`) the quantities of one zeta (:func:`_zeta_terms`; row 0 at the
 #: current point, row 1 at the zeta of a finite-difference step).
 Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
@@ -64,14 +64,14 @@ def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
 
 def make_work() -> Work:
     """Fresh scratch memory for the kernels."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
 @numba.njit(cache=True)
 def _new_work():
     """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
@@ -207,7 +207,7 @@ def poly_k(kpoly, s, amp, kbuf, row):
         kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c5 * g + c6 * ag) * dx
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def residual(p, model, r, jac, work):
     """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
     (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
@@ -545,7 +545,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     return f
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def cost(p, model, work):
     """The model's cost (39) at ``p`` (scratch: rows 0 and 9-11 of ``work.ws``)."""
     ws = work.ws
@@ -554,16 +554,18 @@ def cost(p, model, work):
                      model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
-@numba.njit(cache=True)
-def _positive_definite(M, free):
-    """Whether ``M`` restricted to the free variables is positive definite (Cholesky pivots > 0)."""
-    idx = np.empty(3, dtype=np.int64)
+@numba.njit(cache=True, _nrt=False)
+def _positive_definite(M, free, idx, L):
+    """Whether ``M`` restricted to the free variables is positive definite (Cholesky pivots > 0);
+    ``idx`` (3, int) and ``L`` (3, 3) are scratch."""
     n = 0
     for i in range(3):
         if free[i] != 0.0:
             idx[n] = i
             n += 1
-    L = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            L[i, j] = 0.0
     for i in range(n):
         for j in range(i + 1):
             acc = M[idx[i], idx[j]]
@@ -578,13 +580,12 @@ def _positive_definite(M, free):
     return n > 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf,
-                  wbuf, zc, j_tol, n_steps):  # fmt: skip
+                  wbuf, zc, j_tol, n_steps, gr):  # fmt: skip
     """Newton steps along the projected ``-grad J`` (free variables not pushed against a bound)
     until ``J(pn) <= j_tol``; ``r``, ``jac`` hold the residuals and Jacobian at ``pn`` on entry and
-    are updated. Returns ``J(pn)``."""
-    gr = np.empty(3)
+    are updated; ``gr`` (3) is scratch. Returns ``J(pn)``."""
     for _ in range(n_steps):
         if fn <= j_tol:
             break
@@ -628,6 +629,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     g, H, M, x, y, d, pn, e = (np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3),
                                np.empty(3), np.empty(3), np.empty(3))  # fmt: skip
     A4 = np.empty((3, 4))
+    gr, idx, L = np.empty(3), np.empty(3, dtype=np.int64), np.empty((3, 3))
     f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     if not f <= j_tol:
         # back into the band by damped-Newton steps on J (one at a time, stopping inside)
@@ -682,7 +684,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
                     for j in range(3):
                         M[i, j] = H[i, j]
                     M[i, i] += shift
-                if _positive_definite(M, free) and _solve_small(M, e, free, x, A4) and _solve_small(
+                if _positive_definite(M, free, idx, L) and _solve_small(M, e, free, x, A4) and _solve_small(
                     M, g, free, y, A4
                 ):
                     a_val = e[0] * x[0] + e[1] * x[1]
@@ -717,7 +719,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
             fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf,
                            zc)  # fmt: skip
             fn = _back_to_band(pn, fn, r_tmp, j_plus, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left,
-                               kpoly, grid, kbuf, wbuf, zc, j_tol, 3)  # fmt: skip
+                               kpoly, grid, kbuf, wbuf, zc, j_tol, 3, gr)  # fmt: skip
             if fn <= j_tol and pn[0] + pn[1] < s:
                 accepted = True
                 break
@@ -733,17 +735,17 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     return f
 
 
-@numba.njit(cache=True)
-def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, hi, best):
+@numba.njit(cache=True, _nrt=False)
+def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, hi, best, warm):
     """Walk the valley floor from ``s_in`` (profile ``<= level``) towards ``s_out`` (above it):
     Illinois regula falsi on ``phi(s) - level``, warm-started from the inside end; ``best``
-    (a, b, zeta, a + b) becomes the inside floor point of least ``a + b`` seen."""
+    (a, b, zeta, a + b) becomes the inside floor point of least ``a + b`` seen; ``warm`` (2) is
+    scratch."""
     f_in = profile(s_in, start, model, inner_iter, work, q, lo, hi) - level
     s_amp_in = q[0] + q[1]
     f_out = profile(s_out, start, model, inner_iter, work, q, lo, hi) - level
     if not f_in <= 0.0 or not f_out > 0.0 or q[0] + q[1] >= s_amp_in:
         return  # no crossing, or the amplitude grows that way
-    warm = np.empty(2)
     warm[0], warm[1] = start[0], start[1]
     side = 0
     for _ in range(60):
@@ -786,7 +788,7 @@ def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
     best = np.empty(4)
     best[0], best[1], best[2], best[3] = start[0], start[1], start[2], start[0] + start[1]
     s0 = math.log(start[2])
-    warm = np.empty(2)
+    warm, warm_c = np.empty(2), np.empty(2)
     for direction in (-1, 1):
         warm[0], warm[1] = start[0], start[1]
         s_in = s0
@@ -809,17 +811,23 @@ def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
                     best[0], best[1], best[2], best[3] = q[0], q[1], q[2], q[0] + q[1]
                 j += direction
                 continue
-            _crossing(s_in, s_nodes[j], warm, model, level, inner_iter, s_tol, work, q, lo, hi, best)
+            _crossing(s_in, s_nodes[j], warm, model, level, inner_iter, s_tol, work, q, lo, hi, best, warm_c)
             break
     out = np.empty(3)
     out[0], out[1], out[2] = best[0], best[1], best[2]
     return out
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _copy3(dst, src):
+    """``dst[:3] = src[:3]`` without a temporary."""
+    dst[0], dst[1], dst[2] = src[0], src[1], src[2]
+
+
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def profile(s, best, model, inner_iter, work, q, lo, hi):
     """``phi(s) = min over (a, b) of (39)`` at ``zeta = exp(s)``, warm-started from ``best``;
     the minimiser is left in ``q`` (``lo``, ``hi``: scratch for the pinned box)."""
@@ -831,7 +839,7 @@ def profile(s, best, model, inner_iter, work, q, lo, hi):
     return polish(q, lo, hi, model, inner_iter, work, 1e-15)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
     inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
@@ -845,27 +853,27 @@ def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     return f, g * q[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Golden-section search in ``log zeta`` over ``[s_lo, s_hi]`` of the profile ``phi``
     (exact 2-D minimisation in ``(a, b)`` for each zeta); ``p`` becomes the best point seen.
     The fallback of :func:`nested` when the slopes at the ends do not bracket a minimum."""
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
-    best[:] = p
+    _copy3(best, p)
     f_best = profile(math.log(p[2]), best, model, inner_iter, work, q, lo, hi)
-    best[:] = q
+    _copy3(best, q)
     lo_s, hi_s = s_lo, s_hi
     c = hi_s - _GOLDEN * (hi_s - lo_s)
     d = lo_s + _GOLDEN * (hi_s - lo_s)
     fc = profile(c, best, model, inner_iter, work, q, lo, hi)
     if fc < f_best:
         f_best = fc
-        best[:] = q
+        _copy3(best, q)
     fd = profile(d, best, model, inner_iter, work, q, lo, hi)
     if fd < f_best:
         f_best = fd
-        best[:] = q
+        _copy3(best, q)
     while hi_s - lo_s > s_tol:
         if fc <= fd:
             hi_s, d, fd = d, c, fc
@@ -873,19 +881,19 @@ def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
             fc = profile(c, best, model, inner_iter, work, q, lo, hi)
             if fc < f_best:
                 f_best = fc
-                best[:] = q
+                _copy3(best, q)
         else:
             lo_s, c, fc = c, d, fd
             d = lo_s + _GOLDEN * (hi_s - lo_s)
             fd = profile(d, best, model, inner_iter, work, q, lo, hi)
             if fd < f_best:
                 f_best = fd
-                best[:] = q
-    p[:] = best
+                _copy3(best, q)
+    _copy3(p, best)
     return f_best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
     over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
@@ -894,17 +902,17 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
     grid = model.grid
-    start = np.empty(2)
+    start = ws[31]  # (a, b) of the warm start
     start[0], start[1] = p[0], p[1]
     f_best = np.inf
     fa, ga = _profile_slope(s_lo, start, model, inner_iter, work, q, lo, hi)
     if fa < f_best:
         f_best = fa
-        best[:] = q
+        _copy3(best, q)
     fb, gb = _profile_slope(s_hi, start, model, inner_iter, work, q, lo, hi)
     if fb < f_best:
         f_best = fb
-        best[:] = q
+        _copy3(best, q)
     sa, sb = s_lo, s_hi
     if ga < 0.0 < gb:
         side = 0
@@ -922,7 +930,7 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
             fc, gc = _profile_slope(sc, start, model, inner_iter, work, q, lo, hi)
             if fc < f_best:
                 f_best = fc
-                best[:] = q
+                _copy3(best, q)
             if gc == 0.0:
                 break
             if gc * gb > 0.0:
@@ -937,9 +945,9 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
                     gb *= 0.5
                     same += 1
                 side = -1
-        p[:] = best
+        _copy3(p, best)
         return f_best
-    p[:] = best
+    _copy3(p, best)
     if (ga >= 0.0 and s_lo <= math.log(grid[5]) + 1e-12) or (gb <= 0.0 and s_hi >= math.log(grid[6]) - 1e-12):
         return f_best  # the minimum is at the domain's end of the bracket
     return _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work)
