@@ -432,6 +432,94 @@ def test_identified_scaling_is_evaluated_in_closed_form():
         np.testing.assert_allclose(r / np.sqrt(settings.weights), u, rtol=1e-12, atol=1e-15)
 
 
+def _kernel_problem(scaling, seed):
+    """Tables, a model of a random target and fresh scratch for the kernels with ``scaling``."""
+    from fishlab.control.allocation import fast, kernels, problem
+
+    settings = AllocationSettings.paper()
+    ctx = problem.problem_context(ROBOT, scaling, ROBOT.gamma0, ROBOT.period)
+    tables = fast.fast_tables(ctx, settings.fast_n_zeta_scaled, settings.fast_n_amplitude_scaled)
+    v = random_targets(ROBOT, 4, seed, scaling)[seed % 4]
+    return ctx, tables, tables.model(v, settings.weights), kernels.make_work()
+
+
+def _random_point(ctx, rng):
+    return np.array([rng.uniform(0.0, ctx.amp_max**2), rng.uniform(0.0, ctx.amp_max**2),
+                     math.exp(rng.uniform(math.log(ctx.zeta_min), math.log(ctx.zeta_max)))])  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["identified", "interpolated"])
+def test_kernel_fd_hessian_is_bitwise_the_full_central_differences(kind):
+    """kernels._second_order_fd recomputes only the fin a step changes (and reuses zeta-only
+    terms); it adds to H exactly what central differences of full _residual calls add."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    scaling = controller_scaling() if kind == "identified" else SmoothScaling()
+    ctx, _, model, work = _kernel_problem(scaling, 3)
+    lo = np.array([0.0, 0.0, ctx.zeta_min])
+    hi = np.array([ctx.amp_max**2, ctx.amp_max**2, ctx.zeta_max])
+    m = model
+    rng = np.random.default_rng(11)
+    r, jac, rt, jp, jm = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+    for n in range(40):
+        p = _random_point(ctx, rng)
+        if n % 10 == 0:
+            p[n % 20 // 10] = 0.0  # a fin at rest
+        kernels.residual(p, m, r, jac, work)
+        for free in ([1.0, 1.0, 0.0], [1.0, 1.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]):
+            free = np.array(free)
+            H = np.outer(np.arange(3.0), np.arange(3.0)) + 0.25
+            kernels._second_order_fd(p, r, m.v, m.sq_w, m.coef, m.kmode, m.k_right, m.k_left, m.kpoly,
+                                     m.grid, work.kbuf, work.wbuf, work.zc, free, lo, hi, np.empty(3),
+                                     np.empty(3), np.empty((3, 3)), np.empty((3, 3)), H)  # fmt: skip
+            expected = np.outer(np.arange(3.0), np.arange(3.0)) + 0.25
+            for j in range(3):  # the former loop: two full residuals per free variable
+                if free[j] == 0.0:
+                    continue
+                eps = 1e-7 * (hi[j] - lo[j])
+                for sign, out in ((1.0, jp), (-1.0, jm)):
+                    q = p.copy()
+                    q[j] = p[j] + eps if sign > 0 else p[j] - eps
+                    kernels.residual(q, m, rt, out, work)
+                for i in range(3):
+                    if free[i] == 0.0:
+                        continue
+                    acc = 0.0
+                    for k in range(3):
+                        acc += r[k] * (jp[k, i] - jm[k, i]) / (2.0 * eps)
+                    expected[i, j] += 0.5 * acc
+                    expected[j, i] += 0.5 * acc
+            assert np.array_equal(H, expected), (kind, p, free)
+
+
+def test_kernel_cached_zeta_terms_are_bitwise_poly_k():
+    """The closed-form K from the per-zeta cache (kernels._zeta_terms, _poly_k_at) is bitwise
+    kernels.poly_k, and a residual with a warm cache is bitwise one with an empty cache."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    ctx, tables, model, work = _kernel_problem(controller_scaling(), 1)
+    rng = np.random.default_rng(5)
+    kbuf, kref = np.empty((6, 3)), np.empty((6, 3))
+    r1, j1, r2, j2 = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
+    zc = np.full((2, kernels._ZC_SIZE), np.nan)
+    for n in range(200):
+        zeta = 1.0 if n == 0 else math.exp(rng.uniform(math.log(ctx.zeta_min), math.log(ctx.zeta_max)))
+        amp = rng.uniform(0.0, 1.2 * ctx.amp_max)  # beyond the bound too (x is clipped at 1)
+        kernels._zeta_terms(zeta, kernels.K_POLY, tables.kpoly, zc, 0)
+        kernels._poly_k_at(tables.kpoly, zc[0], amp, kbuf, 0, True)
+        kernels.poly_k(tables.kpoly, math.log(zeta), amp, kref, 0)
+        assert np.array_equal(kbuf[:3], kref[:3])
+        p = _random_point(ctx, rng)
+        f1 = kernels.residual(p, model, r1, j1, work)  # empties the cache first
+        m = model
+        # the cache now holds p's zeta
+        f2 = kernels._residual(p, m.v, m.sq_w, m.coef, m.kmode, m.k_right, m.k_left, m.kpoly, m.grid, r2, j2,
+                               work.kbuf, work.wbuf, work.zc)  # fmt: skip
+        assert f1 == f2 and np.array_equal(r1, r2) and np.array_equal(j1, j2)
+
+
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
     """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each
