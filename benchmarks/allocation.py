@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     n_slow = min(args.slow_targets or (10 if args.quick else 40), n_fast)
 
     robot = RobotParams.paper()
-    settings = AllocationSettings.paper()
+    settings = AllocationSettings.default()
     scaling = default_scaling()
     targets = random_targets(robot, n_fast, seed=args.seed)
     targets_k = random_targets(robot, n_fast, seed=args.seed, scaling=scaling)

@@ -65,13 +65,13 @@ def solved(targets):
 
 
 def _band(j_min):
-    s = AllocationSettings.paper()
+    s = AllocationSettings.default()
     return (1.0 + s.tie_rel_tol) * j_min + s.tie_abs_tol
 
 
 # --- settings -----------------------------------------------------------------------------------
 def test_settings_are_the_papers_weights():
-    s = AllocationSettings.paper()
+    s = AllocationSettings.default()
     assert (s.q_x, s.q_y, s.q_w) == (700.0, 690.0, 640000.0)
     assert s.ga_population_size >= 4 and s.ga_generations >= 1
 
@@ -270,7 +270,7 @@ def test_ga_is_seeded_bounded_and_never_better_than_fast(targets):
         fast = allocate(v, ROBOT)
         assert fast.min_cost <= ga.cost * (1.0 + 1e-9) + ABS_TOL, (v, fast, ga)
     again = allocate(subset[1], ROBOT, solver="ga")
-    first = allocate(subset[1], ROBOT, solver="ga", seed=AllocationSettings.paper().ga_seed)
+    first = allocate(subset[1], ROBOT, solver="ga", seed=AllocationSettings.default().ga_seed)
     assert (again.gamma_AR, again.gamma_AL, again.zeta_f) == (first.gamma_AR, first.gamma_AL, first.zeta_f)
 
 
@@ -302,7 +302,7 @@ def test_attainable_set():
 
 
 def test_settings_replace_validation():
-    s = AllocationSettings.paper()
+    s = AllocationSettings.default()
     with pytest.raises(ParameterError, match="n_polish"):
         replace(s, fast_n_polish=0)
 
@@ -330,7 +330,7 @@ def _grid_solutions(v, robot, n=41):
     u = attainable_set(robot, n=n)  # zeta slowest, then gamma_AR, then gamma_AL
     amps = np.linspace(0.0, robot.amplitude_max, n)
     amp2 = np.tile((amps[:, None] ** 2 + amps[None, :] ** 2).ravel(), n)
-    return ((u - v) ** 2) @ AllocationSettings.paper().weights, amp2
+    return ((u - v) ** 2) @ AllocationSettings.default().weights, amp2
 
 
 def _amp2(alloc):
@@ -403,7 +403,7 @@ def test_tie_break_settings_are_validated(tmp_path):
     bad.write_text(text.replace("rel_tol = 0.01", "rel_tol = 0.2"))
     with pytest.raises(ParameterError, match=r"\[tie_break\] rel_tol = 0.2 must be in \[0, 0.1\]"):
         AllocationSettings.from_toml(bad)
-    s = AllocationSettings.paper()
+    s = AllocationSettings.default()
     off = replace(s, tie_rel_tol=0.0, tie_abs_tol=0.0)
     assert off.tie_rel_tol == 0.0
     with pytest.raises(ParameterError, match="abs_tol"):
@@ -417,7 +417,7 @@ def test_identified_scaling_is_evaluated_in_closed_form():
     from fishlab.scaling import default_scaling
 
     scaling = default_scaling()
-    settings = AllocationSettings.paper()
+    settings = AllocationSettings.default()
     ctx = problem.problem_context(ROBOT, scaling, ROBOT.gamma0, ROBOT.period)
     tables = fast.fast_tables(ctx, settings.fast_n_zeta_scaled, settings.fast_n_amplitude_scaled)
     assert tables.kmode == kernels.K_POLY and tables.exact
@@ -465,7 +465,7 @@ def test_free_bias_is_never_worse_than_the_fixed_bias():
     from fishlab.control.allocation.problem import problem_context
 
     ctx = problem_context(ROBOT, None, ROBOT.gamma0, ROBOT.period)
-    w = AllocationSettings.paper().weights
+    w = AllocationSettings.default().weights
     for v in random_targets(ROBOT, 24, seed=1):
         fixed = allocate(v, ROBOT, tie_break=False)
         free = allocate(v, ROBOT, bias="free")

@@ -13,6 +13,7 @@ from fishlab import scaling as sc
 from fishlab.fins import averaged_fin_forces_array
 from fishlab.model import BeatPair, fin_inputs, simulate_averaged
 from fishlab.params import DATA_DIR, ParameterError, RobotParams
+from fishlab.viz.tables import fit_table_markdown
 
 
 class ConstantScaling:
@@ -252,14 +253,14 @@ def test_point_values_and_table(robot):
     assert np.all(np.isfinite(pts["K"][~sym])) and np.all(np.isnan(pts["K"][sym][:, 1:]))
     assert np.all(np.isfinite(pts["K"][sym][:, 0]))
     stats = sc.evaluate_fit(runs, robot, sc.default_scaling())
-    table = sc.fit_table_markdown({"a": stats, "b": stats})
+    table = fit_table_markdown({"a": stats, "b": stats})
     assert table.count("\n") == 2 + 10 and "| K_m_r2 |" in table and "| n_runs | 6 | 6 |" in table
     unequal = [r for r in runs if r.kind == "unequal"]
     with pytest.raises(ValueError):
         sc.point_values(unequal, robot)
     only_unequal = sc.evaluate_fit(unequal, robot, sc.default_scaling())
     assert "K_fx_rms" not in only_unequal and all(math.isfinite(v) for v in only_unequal.values())
-    assert "| K_fx_rms | n/a |" in sc.fit_table_markdown({"u": only_unequal})
+    assert "| K_fx_rms | n/a |" in fit_table_markdown({"u": only_unequal})
 
 
 def test_plant_is_mirror_symmetric_so_left_fin_shares_k(robot):

@@ -25,7 +25,7 @@ from fishlab.scaling.steady import ScalingGrid, SteadyState, default_grid, plant
 __all__ = ["FEATURES", "COMPONENTS", "PointFactors", "ScalingRun", "ScalingFit", "IdentifiedScaling",
            "point_factors", "feature_vector", "fin_regressors", "fit_scaling", "evaluate_fit",
            "averaged_equilibrium", "identify_scaling", "point_values", "TrajectoryComparison",
-           "compare_trajectories", "validation_pairs", "robot_at_bias", "fit_table_markdown"]  # fmt: skip
+           "compare_trajectories", "validation_pairs", "robot_at_bias"]  # fmt: skip
 
 #: Regression terms of every scaling function, in ``x = gamma_A / gamma_A,max`` (0..1) and
 #: ``s = ln(zeta) / ln(zeta_max)`` (-1..1; negative = backward thrust). ``|s|`` lets ``K`` fall
@@ -556,20 +556,5 @@ def robot_at_bias(robot: RobotParams, gamma0: float) -> RobotParams:
     if not amp > 0:
         raise ValueError(f"robot_at_bias: gamma0 = {math.degrees(gamma0):g} deg leaves no amplitude")
     return robot.with_values(gamma0=gamma0, amplitude_max=amp)
-
-
-def fit_table_markdown(stats: dict[str, dict[str, float]]) -> str:
-    """Markdown table of :func:`evaluate_fit` results, one column per named set."""
-    names = list(stats)
-    rows = [f"{c}_{m}" for c in COMPONENTS for m in ("r2", "rms")]
-    rows += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
-    lines = ["| statistic | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-    for row in rows:
-        cells = []
-        for n in names:
-            value = stats[n].get(row)  # a statistic may be absent (see evaluate_fit)
-            cells.append("n/a" if value is None else f"{int(value)}" if row == "n_runs" else f"{value:.4g}")
-        lines.append(f"| {row} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
 
 

@@ -32,6 +32,7 @@ __all__ = [
     "claims_map_markdown",
     "claims_markdown",
     "comparison_markdown",
+    "fit_table_markdown",
     "identification_markdown",
     "robustness_markdown",
     "rows_markdown",
@@ -285,6 +286,23 @@ def zn_markdown(comparison) -> str:
     columns = {"gain": "gain", "unit": "unit", "paper": "paper", "zn": "Ziegler-Nichols (this model)",
                "ratio": "paper / ZN"}  # fmt: skip
     return rows_markdown(comparison.rows(), columns, formats={"paper": ".4g", "zn": ".4g", "ratio": ".3g"})
+
+
+def fit_table_markdown(stats: dict[str, dict[str, float]]) -> str:
+    """Markdown table of :func:`fishlab.scaling.evaluate_fit` results, one column per named set."""
+    names = list(stats)
+    from fishlab.scaling import COMPONENTS
+
+    rows = [f"{c}_{m}" for c in COMPONENTS for m in ("r2", "rms")]
+    rows += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
+    lines = ["| statistic | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for row in rows:
+        cells = []
+        for n in names:
+            value = stats[n].get(row)  # a statistic may be absent (see evaluate_fit)
+            cells.append("n/a" if value is None else f"{int(value)}" if row == "n_runs" else f"{value:.4g}")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def scaling_statistics_markdown(stats: Mapping, keys: Sequence[str]) -> str:

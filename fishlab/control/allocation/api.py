@@ -84,7 +84,7 @@ def allocate(
     """
     t_start = time.perf_counter()
     v = check_target(v)
-    settings = AllocationSettings.paper()
+    settings = AllocationSettings.default()
     w = check_weights(weights, settings)
     if solver not in SOLVERS:
         raise ValueError(f"allocate: solver must be one of {SOLVERS}, got {solver!r}")

@@ -231,7 +231,7 @@ def allocation_cost(u, v, weights=None) -> float:
     """
     u = check_target(u)
     v = check_target(v)
-    w = check_weights(weights, AllocationSettings.paper())
+    w = check_weights(weights, AllocationSettings.default())
     return float(np.dot(w, (u - v) ** 2))
 
 

@@ -188,12 +188,12 @@ class AllocationSettings:
         return settings
 
     @classmethod
-    def paper(cls) -> AllocationSettings:
+    def default(cls) -> AllocationSettings:
         """The shipped settings (``data/allocation.toml``; weights from section IV-B), cached."""
-        global _PAPER_SETTINGS
-        if _PAPER_SETTINGS is None:
-            _PAPER_SETTINGS = cls.from_toml(data_path("allocation.toml"))
-        return _PAPER_SETTINGS
+        global _DEFAULT_SETTINGS
+        if _DEFAULT_SETTINGS is None:
+            _DEFAULT_SETTINGS = cls.from_toml(data_path("allocation.toml"))
+        return _DEFAULT_SETTINGS
 
     @property
     def weights(self) -> np.ndarray:
@@ -201,5 +201,5 @@ class AllocationSettings:
         return np.array([self.q_x, self.q_y, self.q_w])
 
 
-_PAPER_SETTINGS: AllocationSettings | None = None
+_DEFAULT_SETTINGS: AllocationSettings | None = None
 

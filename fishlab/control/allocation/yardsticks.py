@@ -56,7 +56,7 @@ def exhaustive_reference(v, robot: RobotParams, scaling: Scaling | None = None, 
 
     t_start = time.perf_counter()
     v = check_target(v)
-    settings = AllocationSettings.paper()
+    settings = AllocationSettings.default()
     w = check_weights(weights, settings)
     ctx = problem_context(robot, scaling, robot.gamma0 if gamma0 is None else gamma0,
                           robot.period if period is None else period)  # fmt: skip
