@@ -436,7 +436,7 @@ def _kernel_problem(scaling, seed):
     """Tables, a model of a random target and fresh scratch for the kernels with ``scaling``."""
     from fishlab.control.allocation import fast, kernels, problem
 
-    settings = AllocationSettings.paper()
+    settings = AllocationSettings.default()
     ctx = problem.problem_context(ROBOT, scaling, ROBOT.gamma0, ROBOT.period)
     tables = fast.fast_tables(ctx, settings.fast_n_zeta_scaled, settings.fast_n_amplitude_scaled)
     v = random_targets(ROBOT, 4, seed, scaling)[seed % 4]
