@@ -388,6 +388,10 @@ def body_terms(vx, vy, wz, robot: RobotParams):
     ``vx, vy`` in m/s, ``wz`` in rad/s (scalars or arrays). The lift uses the effective angle
     of attack of :func:`angle_of_attack`; finite everywhere, zero at rest.
     """
+    if type(vx) is float and type(vy) is float and type(wz) is float:  # scalars: the same formula
+        if not (math.isfinite(vx) and math.isfinite(vy) and math.isfinite(wz)):
+            raise ValueError("body_terms: velocities must be finite")
+        return _body_terms_formula(vx, vy, wz, robot.m1, robot.m2, robot.J3, robot.c1, robot.c2, robot.c4)
     arrays = [np.asarray(a, dtype=float) for a in (vx, vy, wz)]
     if not all(np.all(np.isfinite(a)) for a in arrays):
         raise ValueError("body_terms: velocities must be finite")

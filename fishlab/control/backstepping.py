@@ -398,7 +398,10 @@ class Backstepping:
         - K_Xe dXbar_e - K_1 Zbar_1`` (and the analogous ones); (37c) as printed.
         m/s^2, m/s^2, rad/s^2.
         """
-        k = self._terms(error, velocity, aux, reference, checked=checked)
+        return self._gamma_of(self._terms(error, velocity, aux, reference, checked=checked))
+
+    def _gamma_of(self, k: dict) -> np.ndarray:
+        """:meth:`gamma` from the :meth:`_terms` of its arguments."""
         g = self.gains
         f1, f2, f3 = (float(a) for a in body_terms(k["vx"], k["vy"], k["wz"], self.robot))
         Xe, Ye, wz, Vr, c, s = k["Xe"], k["Ye"], k["wz"], k["Vr"], k["c"], k["s"]
@@ -433,18 +436,22 @@ class Backstepping:
         ValueError
             On non-finite input, or when the result overflows (states beyond ~1e100).
         """
-        args = self._checked(error, velocity, aux, reference)
+        return self._nominal(self._checked(error, velocity, aux, reference))[0]
+
+    def _nominal(self, args) -> tuple[np.ndarray, dict]:
+        """:meth:`nominal_inputs` of checked arguments, and the :meth:`_terms` it used."""
         overflow = "nominal_inputs: overflow; the state is far outside any physical range"
         try:
             with np.errstate(over="ignore", invalid="ignore"):
-                G1, G2, G3 = self.gamma(*args, checked=True)
+                k = self._terms(*args, checked=True)
+                G1, G2, G3 = self._gamma_of(k)
                 Xe, Ye = args[0][0], args[0][1]
                 v = np.array([G1 - Ye * G3, G2 + Xe * G3, G3])  # inverse of the matrix in (36)
         except (OverflowError, ValueError):  # math.cos(inf) from an overflowing angle difference
             raise ValueError(overflow) from None
         if not np.all(np.isfinite(v)):
             raise ValueError(overflow)
-        return v
+        return v, k
 
     # -- one control step --------------------------------------------------------------------
     def step(self, t: float, measured_state, reference: ReferenceSample) -> FinCommand:
@@ -464,12 +471,13 @@ class Backstepping:
         err = self.error(x, reference)
         ref = reference.controller_tuple()
         aux = self.aux.copy()
-        v = self.nominal_inputs(err, x[3:], aux, ref)
+        v, k = self._nominal(self._checked(err, x[3:], aux, ref))  # = nominal_inputs(err, x[3:], aux, ref)
         alloc = self.allocator(v, self.robot, scaling=self.scaling, solver=self.solver,
                                **self.allocation_options)  # fmt: skip
         u = _finite_vector(alloc.u, 3, "allocation u")
         aux_next = propagate_auxiliary(aux, u - v, err[0], err[1], self.gains.zetas, self.sample_time)
-        modified, Z = self.modified_errors(err, x[3:], aux, ref)
+        modified = np.array([k["Xb"], k["Yb"], k["Pb"]])  # = modified_errors(err, x[3:], aux, ref)
+        Z = np.array([k["Z1"], k["Z2"], k["Z3"]])
         biases = [getattr(alloc, name, None) for name in ("gamma0R", "gamma0L")]  # free bias only
         biases = [None if b is None else float(b) for b in biases]
         command = FinCommand(float(alloc.gamma_AR), float(alloc.gamma_AL), float(alloc.zeta_f), 0.0, *biases)

@@ -233,7 +233,8 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
     # is computed once, at the end
     if tables.exact:
         work = kernels.make_work()
-        p = np.clip(p, [0.0, 0.0, ctx.zeta_min], [ctx.amp_max**2, ctx.amp_max**2, ctx.zeta_max])
+        box = ((0.0, ctx.amp_max**2), (0.0, ctx.amp_max**2), (ctx.zeta_min, ctx.zeta_max))
+        p = np.array([min(max(float(x), lo), hi) for x, (lo, hi) in zip(p, box, strict=True)])  # np.clip
         j_min = kernels.cost(p, model, work)
     else:
         j_min = tiebreak.true_cost(ctx, p, v, w)

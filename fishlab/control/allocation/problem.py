@@ -122,6 +122,15 @@ class ProblemContext:
             raise ValueError(f"scaling.factors({beat}, {side!r}) must return 3 finite numbers, got {k!r}")
         return k
 
+    def _factor_values(self, beat: FinBeat, side: str) -> tuple[float, float, float]:
+        """:meth:`_factors` as three floats (the same values; a tuple of floats is checked without
+        NumPy, anything else as there)."""
+        k = self.scaling.factors(beat, side)
+        if type(k) is tuple and len(k) == 3 and all(type(x) is float and math.isfinite(x) for x in k):
+            return k
+        k0, k1, k2 = self._factors(beat, side).tolist()
+        return k0, k1, k2
+
     def inputs(self, amp_r, amp_l, zeta) -> np.ndarray:
         """Inputs ``u`` (n, 3) for arrays of ``(gamma_AR, gamma_AL, zeta_f)`` (official)."""
         amp_r, amp_l, zeta = (np.atleast_1d(np.asarray(x, dtype=float)) for x in (amp_r, amp_l, zeta))
@@ -136,6 +145,20 @@ class ProblemContext:
                 right[n] *= self._factors(FinBeat(self.gamma0, float(amp_r[n]), self.period, z), "right")
                 left[n] *= self._factors(FinBeat(self.gamma0, float(amp_l[n]), self.period, z), "left")
         return right + left
+
+    def _scaled_input(self, amp_r: float, amp_l: float, zeta: float) -> np.ndarray:
+        """``inputs(amp_r, amp_l, zeta)[0]`` for one beat pair and a scaling: the same call of
+        eq. (11)-(13) (same array shapes) and the same products and sums, without the array
+        assembly (bitwise the same numbers)."""
+        fx, fy, tau = averaged_fin_forces_array(
+            self.gamma0, np.array([[amp_r], [amp_l]]), self.period, np.array([[zeta]]), self.robot
+        )
+        kr = self._factor_values(FinBeat(self.gamma0, amp_r, self.period, zeta), "right")
+        kl = self._factor_values(FinBeat(self.gamma0, amp_l, self.period, zeta), "left")
+        (fxr,), (fxl,) = fx.tolist()
+        (fyr,), (fyl,) = fy.tolist()
+        (taur,), (taul,) = tau.tolist()
+        return np.array([fxr * kr[0] + fxl * kl[0], fyr * kr[1] + -fyl * kl[1], taur * kr[2] + -taul * kl[2]])
 
     def clip(self, amp_r, amp_l, zeta):
         return (
@@ -158,7 +181,7 @@ class ProblemContext:
             )
             u = np.array([fx[0] + fx[1], fy[0] + -fy[1], tau[0] + -tau[1]])
         else:
-            u = self.inputs(amp_r, amp_l, zeta)[0]
+            u = self._scaled_input(amp_r, amp_l, zeta)
         u.setflags(write=False)
         cost = float(np.dot(w, (u - v) ** 2))
         min_cost = cost if min_cost is None else min(float(min_cost), cost)
