@@ -520,6 +520,27 @@ def test_kernel_cached_zeta_terms_are_bitwise_poly_k():
         assert f1 == f2 and np.array_equal(r1, r2) and np.array_equal(j1, j2)
 
 
+def test_kernel_pinned_zeta_solve_is_the_general_one():
+    """kernels._solve_first_two (zeta pinned) gives _solve_small's numbers with free = (1, 1, 0),
+    pivoting and singular systems included."""
+    from fishlab.control.allocation import kernels
+
+    rng = np.random.default_rng(9)
+    free = np.array([1.0, 1.0, 0.0])
+    for n in range(2000):
+        mat = rng.normal(size=(3, 3)) * 10.0 ** rng.integers(-8, 8, size=(3, 3))
+        if n % 50 == 0:
+            mat[:2, :2] = [[1.0, 2.0], [2.0, 4.0]]  # singular after elimination
+        elif n % 50 == 1:
+            mat[:2, 0] = 0.0  # no pivot
+        rhs = rng.normal(size=3)
+        out, ref = np.full(3, np.nan), np.full(3, np.nan)
+        ok = kernels._solve_first_two(mat, rhs, out)
+        assert ok == kernels._solve_small(mat, rhs, free, ref, np.empty((3, 4)))
+        if ok:
+            assert np.array_equal(out, ref)
+
+
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
     """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each

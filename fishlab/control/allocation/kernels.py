@@ -314,6 +314,28 @@ def _solve_small(mat, rhs, free, out, A):
     return True
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _solve_first_two(mat, rhs, out):
+    """:func:`_solve_small` with free variables 0 and 1 only (zeta pinned): the same elimination
+    with partial pivoting and the same back substitution, without the operations on the pinned
+    row and column (they add or subtract zeros), so the same numbers up to the sign of a zero."""
+    a00, a01, a03 = mat[0, 0], mat[0, 1], rhs[0]
+    a10, a11, a13 = mat[1, 0], mat[1, 1], rhs[1]
+    if abs(a10) > abs(a00):
+        a00, a01, a03, a10, a11, a13 = a10, a11, a13, a00, a01, a03
+    if a00 == 0.0:
+        return False
+    fac = a10 / a00
+    a11 -= fac * a01
+    a13 -= fac * a03
+    if a11 == 0.0:
+        return False
+    out[2] = 0.0
+    out[1] = a13 / a11
+    out[0] = (a03 - a01 * out[1]) / a00
+    return True
+
+
 @numba.njit(cache=True, _nrt=False)
 def _second_order_unit(p, r, sq_w, coef, free, H):
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (K = 1, analytic) to ``H`` on the free variables."""
@@ -501,6 +523,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
                              lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
+        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
         accepted = False
         fn = f
         for _try in range(40):
@@ -510,7 +533,10 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 M[i, i] += lm * (gn_diag[i] + 1e-12 * trace) + 1e-300
             for i in range(3):
                 q[i] = -g[i]
-            ok = _solve_small(M, q, free, step, A)
+            if pinned:
+                ok = _solve_first_two(M, q, step)
+            else:
+                ok = _solve_small(M, q, free, step, A)
             descent = 0.0
             for i in range(3):
                 descent += g[i] * step[i]
