@@ -541,6 +541,20 @@ def test_kernel_pinned_zeta_solve_is_the_general_one():
             assert np.array_equal(out, ref)
 
 
+def test_kernel_argmin_is_numpys():
+    """kernels._argmin returns np.argmin's index: the first least value, the first NaN if any."""
+    from fishlab.control.allocation import kernels
+
+    rng = np.random.default_rng(2)
+    for n in range(500):
+        row = rng.integers(0, 6, size=int(rng.integers(1, 60))).astype(float)  # ties
+        if n % 5 == 0:
+            row[rng.integers(0, row.size)] = np.nan
+        if n % 7 == 0:
+            row[rng.integers(0, row.size)] = -np.inf
+        assert kernels._argmin(row) == int(np.argmin(row))
+
+
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
     """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each

@@ -979,6 +979,24 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     return _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work)
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _argmin(row):
+    """``np.argmin(row)`` (the first least value; the first NaN if there is one) in one pass that
+    tests for NaN only where the value does not fall."""
+    k_min = 0
+    best = row[0]
+    if best != best:
+        return 0
+    for k in range(1, row.shape[0]):
+        x = row[k]
+        if x < best:
+            best = x
+            k_min = k
+        elif x != x:
+            return k
+    return k_min
+
+
 @numba.njit(cache=True)
 def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward):
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
@@ -1017,7 +1035,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
                 e1 = r1 + l1[k]
                 e2 = r2 + l2[k]
                 row[k] = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
-            k_min = np.argmin(row)
+            k_min = _argmin(row)
             if row[k_min] < c_best:
                 c_best, j_best, k_best = row[k_min], j, k_min
         if c_best < grid_best[3]:
