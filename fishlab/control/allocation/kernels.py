@@ -8,6 +8,14 @@ named tuples of arrays (numba passes them as typed tuples; field access costs no
 Variables are ``p = (a, b, zeta)`` with ``a = gamma_AR^2`` and ``b = gamma_AL^2``: for a fixed
 ``zeta`` the fin inputs are quadratic in ``a`` and ``b`` (see
 :func:`fishlab.control.allocation.problem.structure_coefficients`).
+
+Speed (every closed-loop step solves (39) once; ``benchmarks/trial.py``): the kernels that
+allocate nothing are compiled without numba's reference counting (``_nrt=False``: an array
+argument otherwise costs two atomic operations per call, more than the arithmetic of a
+residual; allocating in one of them fails at compile time), the innermost ones are inlined
+(``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
+emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
+that fin only. All of these leave the floating-point operations and their order unchanged.
 """
 
 from __future__ import annotations
@@ -280,7 +288,7 @@ def _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, k
     return f
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _solve_small(mat, rhs, free, out, A):
     """Solve ``mat x = rhs`` on the free variables (``x = 0`` on the others) by Gaussian
     elimination with partial pivoting; ``A`` is a (3, 4) scratch array. False if singular."""
