@@ -19,6 +19,7 @@ from fishlab.params import FinBeat, ParameterError, RobotParams
 __all__ = [
     "averaged_fin_forces",
     "averaged_fin_forces_array",
+    "averaged_fin_forces_floats",
     "fin_acceleration",
     "fin_angle",
     "fin_rate",
@@ -163,6 +164,54 @@ def averaged_fin_forces_array(gamma0, gammaA, period, zeta, robot: RobotParams, 
         )  # eq. (12) times m2
     # eq. (13): the reduced model's force acts at the pivot (0, -C_p): tau = C_p f_x
     return force_x / robot.m1, force_y / robot.m2, Cp * force_x / robot.J3
+
+
+def averaged_fin_forces_floats(gamma0: float, amplitudes, period: float, zeta: float,
+                               robot: RobotParams) -> list[tuple[float, float, float]]:  # fmt: skip
+    """:func:`averaged_fin_forces_array` (printed eq. 11-13) for a few right-fin amplitudes at one
+    bias, period and zeta, as floats: per amplitude ``(fx, fy, tau)``, bitwise the values of
+    ``averaged_fin_forces_array(gamma0, [[a] for a in amplitudes], period, [[zeta]], robot)``.
+
+    The same operations in the same order on Python floats (NumPy's elementwise ``+ - * /`` and
+    squares round as they do), ``gamma0**3`` through NumPy as there (its array power may differ
+    from Python's ``**`` in the last bit); ~10x faster for the allocation's one beat pair per
+    control step. Keep in step with :func:`averaged_fin_forces_array` (tests compare them).
+    """
+    g0, Tp, z = float(gamma0), float(period), float(zeta)
+    amps = [float(a) for a in amplitudes]
+    if not all(math.isfinite(x) for x in (g0, Tp, z, *amps)):
+        raise ValueError("averaged_fin_forces: fin parameters must be finite (got NaN or inf)")
+    if Tp <= 0:
+        raise ValueError("averaged_fin_forces: period must be > 0 s")
+    if z <= 0:
+        raise ValueError("averaged_fin_forces: zeta must be in (0, inf)")
+    rho, lam, Dp, Sp, Cp, mp = (
+        robot.water_density, robot.normal_force_coef, robot.fin_chord,
+        robot.fin_span, robot.fin_offset, robot.fin_effective_mass,
+    )  # fmt: skip
+    pi2 = math.pi**2
+    g0_2 = g0 * g0
+    g0_3 = float(np.asarray(g0) ** 3)
+    z_2 = z * z
+    Tp_2 = Tp * Tp
+    zp_2 = (1.0 + z) * (1.0 + z)
+    out = []
+    for gA in amps:
+        gA_2 = gA * gA
+        force_x = (
+            Dp * lam * Sp**3 * pi2 * rho * g0 * gA_2 * (-4.0 * g0_2 - 3.0 * (-8.0 + gA_2)) * (-1.0 + z_2)
+        ) / (288.0 * z * Tp_2)
+        force_y = (
+            -gA_2 * Sp * pi2 / (96.0 * Tp_2 * z)
+            * (
+                4.0 * Dp * g0_2 * lam * Sp**2 * rho * (-1.0 + z_2)
+                + Dp * (-8.0 + gA_2) * lam * Sp**2 * rho * (-1.0 + z_2)
+                - 4.0 * g0_3 * mp * zp_2
+                - 3.0 * g0 * gA_2 * mp * zp_2
+            )
+        )  # fmt: skip
+        out.append((force_x / robot.m1, force_y / robot.m2, Cp * force_x / robot.J3))
+    return out
 
 
 def averaged_fin_forces(beat: FinBeat, robot: RobotParams, side: str = "right", exact: bool = False):

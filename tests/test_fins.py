@@ -9,6 +9,7 @@ from scipy.integrate import quad
 from fishlab.fins import (
     averaged_fin_forces,
     averaged_fin_forces_array,
+    averaged_fin_forces_floats,
     fin_acceleration,
     fin_angle,
     fin_rate,
@@ -149,3 +150,22 @@ def test_bad_side(robot):
         averaged_fin_forces(BEATS[0], robot, "middle")
     with pytest.raises(ValueError, match="side"):
         side_sign("up")
+
+
+def test_averaged_forces_of_floats_are_bitwise_the_array_form(robot):
+    """averaged_fin_forces_floats is averaged_fin_forces_array on (2, 1) amplitudes and a (1, 1)
+    zeta to the last bit (the allocation's official u of one beat pair uses it)."""
+    rng = np.random.default_rng(3)
+    for n in range(3000):
+        rob = robot if n % 2 else robot.with_values(fin_effective_mass=0.01 * rng.uniform(0.1, 3.0))
+        g0 = rng.uniform(0.3, 1.3)
+        amps = rng.uniform(0.0, 0.7, 2) * (0.0 if n % 97 == 0 else 1.0)
+        zeta = math.exp(rng.uniform(-1.5, 1.5)) if n % 13 else 1.0
+        period = rng.uniform(0.5, 2.0)
+        fx, fy, tau = averaged_fin_forces_array(g0, amps[:, None], period, np.array([[zeta]]), rob)
+        got = averaged_fin_forces_floats(g0, tuple(amps), period, zeta, rob)
+        assert got == [(fx[i, 0], fy[i, 0], tau[i, 0]) for i in range(2)]
+    with pytest.raises(ValueError, match="finite"):
+        averaged_fin_forces_floats(0.7, (float("nan"),), 1.0, 1.5, robot)
+    with pytest.raises(ValueError, match="zeta"):
+        averaged_fin_forces_floats(0.7, (0.3,), 1.0, 0.0, robot)

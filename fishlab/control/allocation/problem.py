@@ -16,7 +16,7 @@ import numpy as np
 
 from fishlab.control.allocation.settings import AllocationSettings
 from fishlab.control.common import FinCommand
-from fishlab.fins import averaged_fin_forces_array
+from fishlab.fins import averaged_fin_forces_array, averaged_fin_forces_floats
 from fishlab.model import BeatPair, Scaling, UnitScaling
 from fishlab.params import FinBeat, RobotParams
 
@@ -150,14 +150,11 @@ class ProblemContext:
         """``inputs(amp_r, amp_l, zeta)[0]`` for one beat pair and a scaling: the same call of
         eq. (11)-(13) (same array shapes) and the same products and sums, without the array
         assembly (bitwise the same numbers)."""
-        fx, fy, tau = averaged_fin_forces_array(
-            self.gamma0, np.array([[amp_r], [amp_l]]), self.period, np.array([[zeta]]), self.robot
-        )
+        (fxr, fyr, taur), (fxl, fyl, taul) = averaged_fin_forces_floats(
+            self.gamma0, (amp_r, amp_l), self.period, zeta, self.robot
+        )  # bitwise averaged_fin_forces_array(gamma0, [[amp_r], [amp_l]], period, [[zeta]], robot)
         kr = self._factor_values(FinBeat(self.gamma0, amp_r, self.period, zeta), "right")
         kl = self._factor_values(FinBeat(self.gamma0, amp_l, self.period, zeta), "left")
-        (fxr,), (fxl,) = fx.tolist()
-        (fyr,), (fyl,) = fy.tolist()
-        (taur,), (taul,) = tau.tolist()
         return np.array([fxr * kr[0] + fxl * kl[0], fyr * kr[1] + -fyl * kl[1], taur * kr[2] + -taul * kl[2]])
 
     def clip(self, amp_r, amp_l, zeta):
