@@ -8,6 +8,14 @@ named tuples of arrays (numba passes them as typed tuples; field access costs no
 Variables are ``p = (a, b, zeta)`` with ``a = gamma_AR^2`` and ``b = gamma_AL^2``: for a fixed
 ``zeta`` the fin inputs are quadratic in ``a`` and ``b`` (see
 :func:`fishlab.control.allocation.problem.structure_coefficients`).
+
+Speed (every closed-loop step solves (39) once; ``benchmarks/trial.py``): the kernels that
+allocate nothing are compiled without numba's reference counting (``_nrt=False``: an array
+argument otherwise costs two atomic operations per call, more than the arithmetic of a
+residual; allocating in one of them fails at compile time), the innermost ones are inlined
+(``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
+emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
+that fin only. All of these leave the floating-point operations and their order unchanged.
 """
 
 from __future__ import annotations
@@ -35,9 +43,15 @@ Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "kmode", "k_right", "k_le
 K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
-#: (4, 4) interpolation weights, ``ws`` (31, 3) vectors and 3x3 matrices of the Newton steps
-#: (rows 0-26 :func:`polish`, 27-30 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix.
-Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a"])
+#: (4, 4) interpolation weights, ``ws`` (32, 3) vectors and 3x3 matrices of the Newton steps
+#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
+#: ``zc`` (2, :data:`_ZC_SIZE`) the quantities of one zeta (:func:`_zeta_terms`; row 0 at the
+#: current point, row 1 at the zeta of a finite-difference step).
+Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
+
+#: Length of a :func:`_zeta_terms` row: ``(zeta, h, dh, k, dk, log zeta, g, |g|, sign g)`` and, for
+#: :data:`K_POLY`, seven products of the coefficients with the zeta-only features per component.
+_ZC_SIZE = 9 + 7 * 3
 
 #: Options of :func:`fast_solve` (see ``[fast]`` of ``data/allocation.toml``).
 FastOptions = namedtuple(
@@ -58,10 +72,80 @@ def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
 
 def make_work() -> Work:
     """Fresh scratch memory for the kernels."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+                np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
 @numba.njit(cache=True)
+def _new_work():
+    """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+                np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _forget_zeta(zc):
+    """Empty the zeta cache (at each entry point: the model may differ from the last call's)."""
+    zc[0, 0] = np.nan
+    zc[1, 0] = np.nan
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _zeta_terms(z, kmode, kpoly, zc, row):
+    """The quantities of :func:`_residual` that depend on zeta alone, into ``zc[row]`` unless it
+    holds them for this ``z`` already: ``h = (z^2 - 1)/z``, ``dh``, ``k = (1 + z)^2/z``, ``dk``,
+    ``s = log z`` (not for :data:`K_UNIT`) and, for :data:`K_POLY`, ``g = s / ln zeta_max``,
+    ``|g|``, ``sign g`` and the products of the coefficients with them that :func:`poly_k` forms.
+    The same operations in the same order as there: the values are bitwise the same."""
+    c = zc[row]
+    if c[0] == z:
+        return
+    c[0] = z
+    c[1] = (z * z - 1.0) / z
+    c[2] = 1.0 + 1.0 / (z * z)
+    c[3] = (1.0 + z) ** 2 / z
+    c[4] = 1.0 - 1.0 / (z * z)
+    if kmode == K_UNIT:
+        return
+    s = math.log(z)
+    c[5] = s
+    if kmode != K_POLY:
+        return
+    g = s / kpoly[8, 1]
+    ag = abs(g)
+    sg = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+    c[6], c[7], c[8] = g, ag, sg
+    for m in range(3):
+        c3, c4, c5, c6, c7 = kpoly[3, m], kpoly[4, m], kpoly[5, m], kpoly[6, m], kpoly[7, m]
+        base = 9 + 7 * m
+        c[base] = c3 * g
+        c[base + 1] = c4 * ag
+        c[base + 2] = c7 * g * g
+        c[base + 3] = c3 + c4 * sg
+        c[base + 4] = 2.0 * c7 * g
+        c[base + 5] = c5 * g
+        c[base + 6] = c6 * ag
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _poly_k_at(kpoly, c, amp, kbuf, row, with_s):
+    """:func:`poly_k` with the zeta-only terms read from a :func:`_zeta_terms` row ``c`` (bitwise
+    the same values); dK/d(log zeta) (``kbuf[row + 1]``) only ``with_s``."""
+    a_max, l_max = kpoly[8, 0], kpoly[8, 1]
+    x = min(amp, a_max) / a_max
+    dx = 1.0 / a_max if amp < a_max else 0.0
+    g, ag, sg = c[6], c[7], c[8]
+    for m in range(3):
+        c0, c1, c2, c5, c6 = kpoly[0, m], kpoly[1, m], kpoly[2, m], kpoly[5, m], kpoly[6, m]
+        base = 9 + 7 * m
+        kbuf[row, m] = (c0 + c1 * x + c2 * x * x + c[base] + c[base + 1] + c5 * x * g + c6 * x * ag
+                        + c[base + 2])  # fmt: skip
+        if with_s:
+            kbuf[row + 1, m] = (c[base + 3] + c5 * x + c6 * x * sg + c[base + 4]) / l_max
+        kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c[base + 5] + c[base + 6]) * dx
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
 def _cubic_weights(t, wbuf, row):
     """Catmull-Rom weights of nodes -1, 0, 1, 2 at ``0 <= t <= 1`` into ``wbuf[row]``, their
     t-derivatives into ``wbuf[row + 1]``."""
@@ -77,7 +161,7 @@ def _cubic_weights(t, wbuf, row):
     wbuf[row + 1, 3] = 0.5 * (3.0 * t2 - 2.0 * t)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _interp_k(table, s, a, grid, kbuf, row, wbuf):
     """Bicubic (Catmull-Rom) interpolant of a padded K table at ``(log zeta, gamma_A = a)``.
 
@@ -108,7 +192,7 @@ def _interp_k(table, s, a, grid, kbuf, row, wbuf):
         kbuf[row + 2, m] /= grid[3]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def poly_k(kpoly, s, amp, kbuf, row):
     """K in closed form (:data:`K_POLY`) at ``(log zeta = s, gamma_A = amp)``: K to ``kbuf[row]``,
     dK/d(log zeta) to ``kbuf[row + 1]``, dK/d(gamma_A) to ``kbuf[row + 2]`` (as :func:`_interp_k`).
@@ -131,38 +215,47 @@ def poly_k(kpoly, s, amp, kbuf, row):
         kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c5 * g + c6 * ag) * dx
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def residual(p, model, r, jac, work):
     """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
     (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
+    _forget_zeta(work.zc)
     return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
-                     model.kpoly, model.grid, r, jac, work.kbuf, work.wbuf)  # fmt: skip
+                     model.kpoly, model.grid, r, jac, work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
-@numba.njit(cache=True)
-def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf):
-    """:func:`residual` on the unpacked fields: the innermost kernel, called from :func:`polish`'s
-    loop, takes plain arrays (a packed tuple passed by value there costs ~2x in run time)."""
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_k(kmode, table, kpoly, grid, c, amp, kbuf, row, wbuf, with_s=True):
+    """One fin's K, dK/d(log zeta) and dK/da (``a = gamma_A^2``) into ``kbuf[row:row + 3]`` at the
+    zeta of the :func:`_zeta_terms` row ``c`` and ``gamma_A = amp``: the chain rule ``dK/da =
+    dK/dgamma_A / (2 gamma_A)``; the force is O(a), so force * dK/da -> 0 as a -> 0. Without
+    ``with_s`` the closed form leaves dK/d(log zeta) out."""
+    if kmode == K_TABLE:
+        _interp_k(table, c[5], amp, grid, kbuf, row, wbuf)
+    else:
+        _poly_k_at(kpoly, c, amp, kbuf, row, with_s)
+    for m in range(3):
+        kbuf[row + 2, m] = kbuf[row + 2, m] / (2.0 * amp) if amp > 1e-150 else 0.0
+
+
+@numba.njit(cache=True, _nrt=False)
+def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc):
+    """:func:`residual` on the unpacked fields, the zeta-only quantities from the cache ``zc`` (row 0,
+    :func:`_zeta_terms`). The hot loops (:func:`polish`, :func:`_second_order_fd`) inline
+    :func:`_residual_z` instead; a call with a dozen arrays costs as much as the arithmetic."""
+    return _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, row):
+    """:func:`_residual` with the zeta-only quantities in row ``row`` of the cache ``zc``."""
     a, b, z = p[0], p[1], p[2]
-    h = (z * z - 1.0) / z
-    dh = 1.0 + 1.0 / (z * z)
-    k = (1.0 + z) ** 2 / z
-    dk = 1.0 - 1.0 / (z * z)
+    _zeta_terms(z, kmode, kpoly, zc, row)
+    c = zc[row]
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
     if kmode != K_UNIT:
-        # K(gamma_A, log zeta): chain rule dK/da = dK/dgamma_A / (2 gamma_A); the force is
-        # O(a), so force * dK/da -> 0 as a -> 0
-        s = math.log(z)
-        amp_a = math.sqrt(max(a, 0.0))
-        amp_b = math.sqrt(max(b, 0.0))
-        if kmode == K_TABLE:
-            _interp_k(k_right, s, amp_a, grid, kbuf, 0, wbuf)
-            _interp_k(k_left, s, amp_b, grid, kbuf, 3, wbuf)
-        else:
-            poly_k(kpoly, s, amp_a, kbuf, 0)
-            poly_k(kpoly, s, amp_b, kbuf, 3)
-        for m in range(3):
-            kbuf[2, m] = kbuf[2, m] / (2.0 * amp_a) if amp_a > 1e-150 else 0.0
-            kbuf[5, m] = kbuf[5, m] / (2.0 * amp_b) if amp_b > 1e-150 else 0.0
+        _fin_k(kmode, k_right, kpoly, grid, c, math.sqrt(max(a, 0.0)), kbuf, 0, wbuf)
+        _fin_k(kmode, k_left, kpoly, grid, c, math.sqrt(max(b, 0.0)), kbuf, 3, wbuf)
     f = 0.0
     for m in range(3):
         sign = 1.0 if m == 0 else -1.0
@@ -195,7 +288,7 @@ def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbu
     return f
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _solve_small(mat, rhs, free, out, A):
     """Solve ``mat x = rhs`` on the free variables (``x = 0`` on the others) by Gaussian
     elimination with partial pivoting; ``A`` is a (3, 4) scratch array. False if singular."""
@@ -229,7 +322,29 @@ def _solve_small(mat, rhs, free, out, A):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _solve_first_two(mat, rhs, out):
+    """:func:`_solve_small` with free variables 0 and 1 only (zeta pinned): the same elimination
+    with partial pivoting and the same back substitution, without the operations on the pinned
+    row and column (they add or subtract zeros), so the same numbers up to the sign of a zero."""
+    a00, a01, a03 = mat[0, 0], mat[0, 1], rhs[0]
+    a10, a11, a13 = mat[1, 0], mat[1, 1], rhs[1]
+    if abs(a10) > abs(a00):
+        a00, a01, a03, a10, a11, a13 = a10, a11, a13, a00, a01, a03
+    if a00 == 0.0:
+        return False
+    fac = a10 / a00
+    a11 -= fac * a01
+    a13 -= fac * a03
+    if a11 == 0.0:
+        return False
+    out[2] = 0.0
+    out[1] = a13 / a11
+    out[0] = (a03 - a01 * out[1]) / a00
+    return True
+
+
+@numba.njit(cache=True, _nrt=False)
 def _second_order_unit(p, r, sq_w, coef, free, H):
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (K = 1, analytic) to ``H`` on the free variables."""
     a, b, z = p[0], p[1], p[2]
@@ -269,24 +384,100 @@ def _second_order_unit(p, r, sq_w, coef, free, H):
         H[2, 2] += s_zz
 
 
-@numba.njit(cache=True)
-def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo, hi, q,
-                     r_tmp, j_plus, j_minus, H):  # fmt: skip
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_jacobian(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2, col_x, col_z,
+                  with_z):  # fmt: skip
+    """The Jacobian columns of :func:`_residual` that one fin's squared amplitude ``x`` changes (the
+    right fin, ``left`` False, or the left one), with the other fin as it is: ``col_x[m]`` (d/dx)
+    and, ``with_z``, ``col_z[m]`` (d/dzeta) from the other fin's terms at the current point (right
+    fin varied: ``o1 = f_z K_l``, ``o2 = f K_l,s / zeta`` of the left fin; left fin varied: ``o1``
+    the right fin's ``f_z K_r + f K_r,s / zeta``). The same operations in the same order as
+    :func:`_residual`: bitwise its values. ``c`` is the :func:`_zeta_terms` row of ``z``."""
+    row = 3 if left else 0
+    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf, with_z)
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
+    for m in range(3):
+        sign = (1.0 if m == 0 else -1.0) if left else 1.0  # 1.0 * y is y: the right fin's form
+        c1h, c2h, c1k, c2k = coef[m, 0, 0], coef[m, 0, 1], coef[m, 1, 0], coef[m, 1, 1]
+        ph = c1h * x + c2h * x * x
+        pk = c1k * x + c2k * x * x
+        f = sign * (h * ph + k * pk)
+        f_x = sign * (h * (c1h + 2.0 * c2h * x) + k * (c1k + 2.0 * c2k * x))
+        kf, kf_s, kf_a = kbuf[row, m], kbuf[row + 1, m], kbuf[row + 2, m]
+        col_x[m] = sq_w[m] * (f_x * kf + f * kf_a)
+        if with_z:
+            f_z = sign * (dh * ph + dk * pk)
+            if left:
+                col_z[m] = sq_w[m] * (o1[m] + f_z * kf + f * kf_s / z)
+            else:
+                col_z[m] = sq_w[m] * (f_z * kf + f * kf_s / z + o1[m] + o2[m])
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _fin_z_terms(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, z, t1, t2):
+    """One fin's terms of the zeta column of :func:`_residual`: ``t1[m] = f_z K``, ``t2[m] =
+    f K_s / zeta`` (bitwise as there)."""
+    row = 3 if left else 0
+    _fin_k(kmode, table, kpoly, grid, c, math.sqrt(max(x, 0.0)), kbuf, row, wbuf)
+    h, dh, k, dk = c[1], c[2], c[3], c[4]
+    for m in range(3):
+        sign = (1.0 if m == 0 else -1.0) if left else 1.0
+        c1h, c2h, c1k, c2k = coef[m, 0, 0], coef[m, 0, 1], coef[m, 1, 0], coef[m, 1, 1]
+        ph = c1h * x + c2h * x * x
+        pk = c1k * x + c2k * x * x
+        f = sign * (h * ph + k * pk)
+        f_z = sign * (dh * ph + dk * pk)
+        t1[m] = f_z * kbuf[row, m]
+        t2[m] = f * kbuf[row + 1, m] / z
+
+
+@numba.njit(cache=True, _nrt=False)
+def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free, lo, hi,
+                     q, r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
     ``1e-7`` of the box) to ``H`` on the free variables; ``q``, ``r_tmp``, ``j_plus``,
-    ``j_minus`` are scratch."""
+    ``j_minus`` are scratch.
+
+    A step in one fin's squared amplitude changes only that fin's terms: they alone are
+    recomputed (:func:`_fin_jacobian`), and the other fin's column, which does not change, gives
+    an exact zero that is not added. A step in zeta recomputes everything (:func:`_residual_z`
+    with the cache row 1). The values added to ``H`` are bitwise those of central differences of
+    full :func:`_residual` calls.
+    """
+    z = p[2]
+    _zeta_terms(z, kmode, kpoly, zc, 0)
+    c = zc[0]
+    with_z = free[2] != 0.0
+    o1, o2 = r_tmp, q  # the other fin's terms of the zeta column (scratch until q is needed)
     for j in range(3):
         if free[j] == 0.0:
             continue
         eps = 1e-7 * (hi[j] - lo[j])
+        if j == 2:
+            for i in range(3):
+                q[i] = p[i]
+            q[2] = p[2] + eps
+            _residual_z(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf, zc,
+                        1)  # fmt: skip
+            q[2] = p[2] - eps
+            _residual_z(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_minus, kbuf, wbuf, zc,
+                        1)  # fmt: skip
+        else:
+            left = j == 1
+            table = k_left if left else k_right
+            if with_z:
+                if left:  # the right fin's f_z K + f K_s / zeta
+                    _fin_z_terms(p[0], False, c, coef, kmode, k_right, kpoly, grid, kbuf, wbuf, z, o1, o2)
+                    for m in range(3):
+                        o1[m] = o1[m] + o2[m]
+                else:
+                    _fin_z_terms(p[1], True, c, coef, kmode, k_left, kpoly, grid, kbuf, wbuf, z, o1, o2)
+            _fin_jacobian(p[j] + eps, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2,
+                          j_plus[:, j], j_plus[:, 2], with_z)  # fmt: skip
+            _fin_jacobian(p[j] - eps, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, sq_w, z, o1, o2,
+                          j_minus[:, j], j_minus[:, 2], with_z)  # fmt: skip
         for i in range(3):
-            q[i] = p[i]
-        q[j] = p[j] + eps
-        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
-        q[j] = p[j] - eps
-        _residual(q, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_minus, kbuf, wbuf)
-        for i in range(3):
-            if free[i] == 0.0:
+            if free[i] == 0.0 or (i != j and i != 2 and j != 2):  # the other fin's column: exact 0
                 continue
             acc = 0.0
             for m in range(3):
@@ -295,7 +486,7 @@ def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, k
             H[j, i] += 0.5 * acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def polish(p, lo, hi, model, max_iter, work, rtol):
     """Bound-constrained damped Newton (Levenberg-Marquardt on the full Hessian) from ``p``.
 
@@ -313,8 +504,9 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     A = work.ws_a
     v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
-    kbuf, wbuf = work.kbuf, work.wbuf
-    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+    kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
+    _forget_zeta(zc)
+    f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
     lm = 1e-6
     for _ in range(max_iter):
         if f == 0.0:
@@ -336,9 +528,10 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
-                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
+                             lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
+        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
         accepted = False
         fn = f
         for _try in range(40):
@@ -348,16 +541,25 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 M[i, i] += lm * (gn_diag[i] + 1e-12 * trace) + 1e-300
             for i in range(3):
                 q[i] = -g[i]
-            ok = _solve_small(M, q, free, step, A)
+            if pinned:
+                ok = _solve_first_two(M, q, step)
+            else:
+                ok = _solve_small(M, q, free, step, A)
             descent = 0.0
             for i in range(3):
                 descent += g[i] * step[i]
             if not ok or not descent < 0.0:
                 lm = max(lm * 10.0, 1e-6)
                 continue
+            same = True
             for i in range(3):
                 pn[i] = min(max(p[i] + step[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf)
+                same = same and pn[i] == p[i]
+            if same:  # the step vanished in rounding: J(pn) is J(p) = f, no descent
+                lm = max(lm * 10.0, 1e-6)
+                continue
+            fn = _residual_z(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, rn, jn, kbuf, wbuf, zc,
+                             0)  # fmt: skip
             if fn < f:
                 accepted = True
                 break
@@ -377,24 +579,27 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     return f
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def cost(p, model, work):
     """The model's cost (39) at ``p`` (scratch: rows 0 and 9-11 of ``work.ws``)."""
     ws = work.ws
+    _forget_zeta(work.zc)
     return _residual(p, model.v, model.sq_w, model.coef, model.kmode, model.k_right, model.k_left,
-                     model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf)  # fmt: skip
+                     model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
-@numba.njit(cache=True)
-def _positive_definite(M, free):
-    """Whether ``M`` restricted to the free variables is positive definite (Cholesky pivots > 0)."""
-    idx = np.empty(3, dtype=np.int64)
+@numba.njit(cache=True, _nrt=False)
+def _positive_definite(M, free, idx, L):
+    """Whether ``M`` restricted to the free variables is positive definite (Cholesky pivots > 0);
+    ``idx`` (3, int) and ``L`` (3, 3) are scratch."""
     n = 0
     for i in range(3):
         if free[i] != 0.0:
             idx[n] = i
             n += 1
-    L = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            L[i, j] = 0.0
     for i in range(n):
         for j in range(i + 1):
             acc = M[idx[i], idx[j]]
@@ -409,13 +614,12 @@ def _positive_definite(M, free):
     return n > 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf,
-                  wbuf, j_tol, n_steps):  # fmt: skip
+                  wbuf, zc, j_tol, n_steps, gr):  # fmt: skip
     """Newton steps along the projected ``-grad J`` (free variables not pushed against a bound)
     until ``J(pn) <= j_tol``; ``r``, ``jac`` hold the residuals and Jacobian at ``pn`` on entry and
-    are updated. Returns ``J(pn)``."""
-    gr = np.empty(3)
+    are updated; ``gr`` (3) is scratch. Returns ``J(pn)``."""
     for _ in range(n_steps):
         if fn <= j_tol:
             break
@@ -432,7 +636,7 @@ def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k
         step = (fn - j_tol) / gg * 1.0000001
         for i in range(3):
             pn[i] = min(max(pn[i] - step * gr[i], lo[i]), hi[i])
-        fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     return fn
 
 
@@ -452,13 +656,15 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     """
     v, sq_w, coef, kmode, grid = model.v, model.sq_w, model.coef, model.kmode, model.grid
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
-    kbuf, wbuf = work.kbuf, work.wbuf
+    kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
+    _forget_zeta(zc)
     r, r_tmp, q, free = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     jac, j_plus, j_minus = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     g, H, M, x, y, d, pn, e = (np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3),
                                np.empty(3), np.empty(3), np.empty(3))  # fmt: skip
     A4 = np.empty((3, 4))
-    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+    gr, idx, L = np.empty(3), np.empty(3, dtype=np.int64), np.empty((3, 3))
+    f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     if not f <= j_tol:
         # back into the band by damped-Newton steps on J (one at a time, stopping inside)
         for i in range(3):
@@ -472,7 +678,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
             return f
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
     for _ in range(max_iter):
         s = p[0] + p[1]
         if s <= 0.0:
@@ -497,8 +703,8 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
         else:
-            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, free, lo,
-                             hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
+            _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
+                             lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         # full gradient 2 g, Hessian 2 H: the closed form below uses g and H of J / 2 with the
         # half budget (j_tol - f) / 2, which is the same step
         half = 0.5 * (j_tol - f)
@@ -512,7 +718,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
                     for j in range(3):
                         M[i, j] = H[i, j]
                     M[i, i] += shift
-                if _positive_definite(M, free) and _solve_small(M, e, free, x, A4) and _solve_small(
+                if _positive_definite(M, free, idx, L) and _solve_small(M, e, free, x, A4) and _solve_small(
                     M, g, free, y, A4
                 ):
                     a_val = e[0] * x[0] + e[1] * x[1]
@@ -544,9 +750,10 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         for _ls in range(30):
             for i in range(3):
                 pn[i] = min(max(p[i] + t * d[i], lo[i]), hi[i])
-            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf)
+            fn = _residual(pn, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r_tmp, j_plus, kbuf, wbuf,
+                           zc)  # fmt: skip
             fn = _back_to_band(pn, fn, r_tmp, j_plus, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left,
-                               kpoly, grid, kbuf, wbuf, j_tol, 3)  # fmt: skip
+                               kpoly, grid, kbuf, wbuf, zc, j_tol, 3, gr)  # fmt: skip
             if fn <= j_tol and pn[0] + pn[1] < s:
                 accepted = True
                 break
@@ -556,23 +763,23 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         decrease = s - (pn[0] + pn[1])
         for i in range(3):
             p[i] = pn[i]
-        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf)
+        f = _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc)
         if decrease <= 1e-12 * s:
             break
     return f
 
 
-@numba.njit(cache=True)
-def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, hi, best):
+@numba.njit(cache=True, _nrt=False)
+def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, hi, best, warm):
     """Walk the valley floor from ``s_in`` (profile ``<= level``) towards ``s_out`` (above it):
     Illinois regula falsi on ``phi(s) - level``, warm-started from the inside end; ``best``
-    (a, b, zeta, a + b) becomes the inside floor point of least ``a + b`` seen."""
+    (a, b, zeta, a + b) becomes the inside floor point of least ``a + b`` seen; ``warm`` (2) is
+    scratch."""
     f_in = profile(s_in, start, model, inner_iter, work, q, lo, hi) - level
     s_amp_in = q[0] + q[1]
     f_out = profile(s_out, start, model, inner_iter, work, q, lo, hi) - level
     if not f_in <= 0.0 or not f_out > 0.0 or q[0] + q[1] >= s_amp_in:
         return  # no crossing, or the amplitude grows that way
-    warm = np.empty(2)
     warm[0], warm[1] = start[0], start[1]
     side = 0
     for _ in range(60):
@@ -610,12 +817,12 @@ def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
     ``(a, b, zeta)``.
     """
     n = s_nodes.shape[0]
-    work = Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    work = _new_work()
     q, lo, hi = np.empty(3), np.empty(3), np.empty(3)
     best = np.empty(4)
     best[0], best[1], best[2], best[3] = start[0], start[1], start[2], start[0] + start[1]
     s0 = math.log(start[2])
-    warm = np.empty(2)
+    warm, warm_c = np.empty(2), np.empty(2)
     for direction in (-1, 1):
         warm[0], warm[1] = start[0], start[1]
         s_in = s0
@@ -638,17 +845,23 @@ def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
                     best[0], best[1], best[2], best[3] = q[0], q[1], q[2], q[0] + q[1]
                 j += direction
                 continue
-            _crossing(s_in, s_nodes[j], warm, model, level, inner_iter, s_tol, work, q, lo, hi, best)
+            _crossing(s_in, s_nodes[j], warm, model, level, inner_iter, s_tol, work, q, lo, hi, best, warm_c)
             break
     out = np.empty(3)
     out[0], out[1], out[2] = best[0], best[1], best[2]
     return out
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _copy3(dst, src):
+    """``dst[:3] = src[:3]`` without a temporary."""
+    dst[0], dst[1], dst[2] = src[0], src[1], src[2]
+
+
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def profile(s, best, model, inner_iter, work, q, lo, hi):
     """``phi(s) = min over (a, b) of (39)`` at ``zeta = exp(s)``, warm-started from ``best``;
     the minimiser is left in ``q`` (``lo``, ``hi``: scratch for the pinned box)."""
@@ -660,7 +873,7 @@ def profile(s, best, model, inner_iter, work, q, lo, hi):
     return polish(q, lo, hi, model, inner_iter, work, 1e-15)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
     inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
@@ -674,27 +887,27 @@ def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     return f, g * q[2]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Golden-section search in ``log zeta`` over ``[s_lo, s_hi]`` of the profile ``phi``
     (exact 2-D minimisation in ``(a, b)`` for each zeta); ``p`` becomes the best point seen.
     The fallback of :func:`nested` when the slopes at the ends do not bracket a minimum."""
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
-    best[:] = p
+    _copy3(best, p)
     f_best = profile(math.log(p[2]), best, model, inner_iter, work, q, lo, hi)
-    best[:] = q
+    _copy3(best, q)
     lo_s, hi_s = s_lo, s_hi
     c = hi_s - _GOLDEN * (hi_s - lo_s)
     d = lo_s + _GOLDEN * (hi_s - lo_s)
     fc = profile(c, best, model, inner_iter, work, q, lo, hi)
     if fc < f_best:
         f_best = fc
-        best[:] = q
+        _copy3(best, q)
     fd = profile(d, best, model, inner_iter, work, q, lo, hi)
     if fd < f_best:
         f_best = fd
-        best[:] = q
+        _copy3(best, q)
     while hi_s - lo_s > s_tol:
         if fc <= fd:
             hi_s, d, fd = d, c, fc
@@ -702,19 +915,19 @@ def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
             fc = profile(c, best, model, inner_iter, work, q, lo, hi)
             if fc < f_best:
                 f_best = fc
-                best[:] = q
+                _copy3(best, q)
         else:
             lo_s, c, fc = c, d, fd
             d = lo_s + _GOLDEN * (hi_s - lo_s)
             fd = profile(d, best, model, inner_iter, work, q, lo, hi)
             if fd < f_best:
                 f_best = fd
-                best[:] = q
-    p[:] = best
+                _copy3(best, q)
+    _copy3(p, best)
     return f_best
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
     over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
@@ -723,17 +936,17 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
     grid = model.grid
-    start = np.empty(2)
+    start = ws[31]  # (a, b) of the warm start
     start[0], start[1] = p[0], p[1]
     f_best = np.inf
     fa, ga = _profile_slope(s_lo, start, model, inner_iter, work, q, lo, hi)
     if fa < f_best:
         f_best = fa
-        best[:] = q
+        _copy3(best, q)
     fb, gb = _profile_slope(s_hi, start, model, inner_iter, work, q, lo, hi)
     if fb < f_best:
         f_best = fb
-        best[:] = q
+        _copy3(best, q)
     sa, sb = s_lo, s_hi
     if ga < 0.0 < gb:
         side = 0
@@ -751,7 +964,7 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
             fc, gc = _profile_slope(sc, start, model, inner_iter, work, q, lo, hi)
             if fc < f_best:
                 f_best = fc
-                best[:] = q
+                _copy3(best, q)
             if gc == 0.0:
                 break
             if gc * gb > 0.0:
@@ -766,12 +979,30 @@ def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
                     gb *= 0.5
                     same += 1
                 side = -1
-        p[:] = best
+        _copy3(p, best)
         return f_best
-    p[:] = best
+    _copy3(p, best)
     if (ga >= 0.0 and s_lo <= math.log(grid[5]) + 1e-12) or (gb <= 0.0 and s_hi >= math.log(grid[6]) - 1e-12):
         return f_best  # the minimum is at the domain's end of the bracket
     return _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work)
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _argmin(row):
+    """``np.argmin(row)`` (the first least value; the first NaN if there is one) in one pass that
+    tests for NaN only where the value does not fall."""
+    k_min = 0
+    best = row[0]
+    if best != best:
+        return 0
+    for k in range(1, row.shape[0]):
+        x = row[k]
+        if x < best:
+            best = x
+            k_min = k
+        elif x != x:
+            return k
+    return k_min
 
 
 @numba.njit(cache=True)
@@ -812,7 +1043,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
                 e1 = r1 + l1[k]
                 e2 = r2 + l2[k]
                 row[k] = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
-            k_min = np.argmin(row)
+            k_min = _argmin(row)
             if row[k_min] < c_best:
                 c_best, j_best, k_best = row[k_min], j, k_min
         if c_best < grid_best[3]:
@@ -857,7 +1088,7 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     s_nodes, grid = tables.s_nodes, model.grid
     n_polish, n_extra = opts.n_polish, opts.n_extra
     n_z = tables.right.shape[0]
-    work = Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((31, 3)), np.empty((3, 4)))
+    work = _new_work()
     grid_best = np.empty(4)
     zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT)
     # the n_polish lowest local minima of the profile (a plateau counts once)
