@@ -293,6 +293,14 @@ else:
 """
 
 
+def _warm_session_kernels(root) -> None:
+    """One short PID session on the built-in emulator (simulated clock): every kernel the child and
+    the emulator use is compiled and cached before the timed part of a test."""
+    from fishlab.hardware.camera import SyntheticCamera
+
+    Session("pid", camera=SyntheticCamera(), log_root=root).run(2.0)
+
+
 @pytest.mark.parametrize(("name", "mode"), [("SIGTERM", "run"), ("SIGHUP", "start")])
 def test_signal_to_a_live_process_sends_the_stop_frame(tmp_path, name, mode):
     """A child process drives the robot (an emulator in this process, on a pseudo-terminal) and
@@ -308,6 +316,10 @@ def test_signal_to_a_live_process_sends_the_stop_frame(tmp_path, name, mode):
 
     signum = getattr(signal, name)
     logs, err = tmp_path / "logs", tmp_path / "stderr.txt"
+    # compile (and cache on disk) the numba kernels of the emulated robot and of a PID session in
+    # this process first: on a fresh checkout the first use compiles them, and a child waiting for
+    # frames while the real-clock emulator compiles its plant would meet its own failsafes instead
+    _warm_session_kernels(tmp_path / "warm")
     with RobotEmulator(clock=RealClock()).start() as emu, err.open("w") as stderr:
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, emu.port, str(logs), mode],
                                 stdout=subprocess.DEVNULL, stderr=stderr)  # fmt: skip
@@ -320,7 +332,7 @@ def test_signal_to_a_live_process_sends_the_stop_frame(tmp_path, name, mode):
             time.sleep(0.3)
             t_signal = emu.clock.now()
             proc.send_signal(signum)
-            proc.wait(timeout=15)
+            proc.wait(timeout=60)  # a hang guard only: the stop frame's timing is asserted below
         finally:
             if proc.poll() is None:
                 proc.kill()
