@@ -321,8 +321,12 @@ def test_signal_to_a_live_process_sends_the_stop_frame(tmp_path, name, mode):
     # frames while the real-clock emulator compiles its plant would meet its own failsafes instead
     _warm_session_kernels(tmp_path / "warm")
     with RobotEmulator(clock=RealClock()).start() as emu, err.open("w") as stderr:
+        # the child starts with the signal's default action, as a process started from a shell
+        # does; under nohup (this test run's own SIGHUP ignored) it would inherit the ignored
+        # SIGHUP, which a session keeps ignored on purpose
         proc = subprocess.Popen([sys.executable, "-c", _CHILD, emu.port, str(logs), mode],
-                                stdout=subprocess.DEVNULL, stderr=stderr)  # fmt: skip
+                                stdout=subprocess.DEVNULL, stderr=stderr,
+                                preexec_fn=lambda: signal.signal(signum, signal.SIG_DFL))  # fmt: skip
         try:
             deadline = time.monotonic() + 60
             while not any(e.reason == "command" for e in emu.servo_log):
