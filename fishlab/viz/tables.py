@@ -289,20 +289,20 @@ def zn_markdown(comparison) -> str:
 
 
 def fit_table_markdown(stats: dict[str, dict[str, float]]) -> str:
-    """Markdown table of :func:`fishlab.scaling.evaluate_fit` results, one column per named set."""
-    names = list(stats)
+    """Markdown table of :func:`fishlab.scaling.evaluate_fit` results, one column per named set
+    (a statistic absent from a set, see ``evaluate_fit``, is ``n/a``)."""
     from fishlab.scaling import COMPONENTS
 
-    rows = [f"{c}_{m}" for c in COMPONENTS for m in ("r2", "rms")]
-    rows += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
-    lines = ["| statistic | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
-    for row in rows:
-        cells = []
-        for n in names:
-            value = stats[n].get(row)  # a statistic may be absent (see evaluate_fit)
-            cells.append("n/a" if value is None else f"{int(value)}" if row == "n_runs" else f"{value:.4g}")
-        lines.append(f"| {row} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    keys = [f"{c}_{m}" for c in COMPONENTS for m in ("r2", "rms")]
+    keys += ["speed_nrmse", "omega_nrmse", "omega_rms", "n_runs"]
+    names = list(stats)
+
+    def text(key, value) -> str:
+        return "n/a" if value is None else f"{int(value)}" if key == "n_runs" else f"{value:.4g}"
+
+    rows = [{"statistic": key} | {f"set{i}": text(key, stats[n].get(key)) for i, n in enumerate(names)}
+            for key in keys]  # fmt: skip
+    return rows_markdown(rows, {"statistic": "statistic"} | {f"set{i}": n for i, n in enumerate(names)})
 
 
 def scaling_statistics_markdown(stats: Mapping, keys: Sequence[str]) -> str:
