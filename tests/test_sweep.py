@@ -21,8 +21,9 @@ DURATION = 20.0  # s: short trials (the tests check plumbing and determinism, no
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A real two-worker cluster for the whole module (its address)."""
-    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as c:
+    """A real two-worker cluster for the whole module (its address); its dashboard on any free port,
+    so that another cluster on this machine (dask's default port 8787) does not fail the tests."""
+    with LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=":0") as c:
         yield c.scheduler_address
 
 
