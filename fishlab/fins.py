@@ -40,7 +40,7 @@ def side_sign(side: str) -> float:
 
 
 # --- eq. (9), written once as scalar kernels; the plant integrator calls them directly ------
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _kinematics(tau, gamma0, gammaA, period, zeta, power):
     """Angle (rad), rate (rad/s) and acceleration (rad/s^2) of eq. (9) at time ``tau`` into the
     beat, ``0 <= tau <= period``, in the stroke ``power`` (True) or recovery (False)."""
@@ -61,7 +61,7 @@ def _kinematics(tau, gamma0, gammaA, period, zeta, power):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _kinematics_at(t, gamma0, gammaA, period, zeta):
     tau = t - period * math.floor(t / period)
     return _kinematics(tau, gamma0, gammaA, period, zeta, tau <= period / (zeta + 1.0))

@@ -399,7 +399,7 @@ def body_terms(vx, vy, wz, robot: RobotParams):
 
 
 # --- fin loads (hydrodynamic + inertial), decision 4 -------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _poly_integrals(a, b, lo, hi):
     """int_lo^hi (a + b r)^2 dr and int_lo^hi r (a + b r)^2 dr."""
     d1 = hi - lo
@@ -412,7 +412,7 @@ def _poly_integrals(a, b, lo, hi):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _span_integrals(a, b, span):
     """``I0 = int_0^S w|w| dr`` and ``I1 = int_0^S r w|w| dr`` for ``w = a + b r`` (exact)."""
     root_inside = b != 0.0 and 0.0 < -a / b < span
@@ -427,7 +427,7 @@ def _span_integrals(a, b, span):
     return s_lo * (i0a - i0b), s_lo * (i1a - i1b)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fin_load(vx, vy, wz, g, gdot, gddot, sigma, P):
     """Force (N, body frame) and moment (N m) of one fin on the body."""
     Cp, Sp, kf, mp, Ic, body = P[6], P[7], P[8], P[9], P[10], P[11]
@@ -483,7 +483,7 @@ def fin_load(velocity, g, gdot, gddot, robot: RobotParams, side: str = "right", 
 
 
 # --- plant right-hand side and RK4 integration --------------------------------------------
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _wall_load(X, Y, psi, vx, vy, wz, W):
     """Force (N, body frame) and moment (N m) of the tank walls on the body (module docstring).
 
@@ -520,7 +520,7 @@ def _wall_load(X, Y, psi, vx, vy, wz, W):
     return FX * cp + FY * sp, -FX * sp + FY * cp, M
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _servo(g_c, gd_c, gdd_c, g_s, S):
     """Fin angle, rate, acceleration the fin load sees: eq. (9) (``S[2] == 0``) or the servo at
     ``g_s`` tracking it with rate limit ``S[0]`` rad/s and gain ``S[1]`` 1/s."""
@@ -535,7 +535,7 @@ def _servo(g_c, gd_c, gdd_c, g_s, S):
     return g_s, u, gdd_c + S[1] * (gd_c - u)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _plant_deriv(x, tau, bR, bL, powR, powL, P, W, S, out):
     """Derivative of the extended state ``(X, Y, psi, v_cx, v_cy, omega_z, g_sR, g_sL)``."""
     gcR, gdcR, gddcR = _kinematics(tau, bR[0], bR[1], bR[2], bR[3], powR)
@@ -561,7 +561,7 @@ def _plant_deriv(x, tau, bR, bL, powR, powL, P, W, S, out):
 _NX = 8  # extended state: the 6 of eq. (7) and the two servo angles
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _plant_beat(x0, bR, bL, P, W, S, dt_max, times, states):
     """RK4 over one fin beat; steps aligned with both fins' stroke switches.
 
@@ -824,7 +824,7 @@ def averaged_rhs(state, u, robot: RobotParams) -> np.ndarray:
     return np.array([x[3] * c - x[4] * s, x[3] * s + x[4] * c, x[5], f1 + u[0], f2 + u[1], f3 + u[2]])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _averaged_span(x0, u, duration, n, P, W, times, states):
     """RK4 of the averaged model with constant inputs ``u`` over ``duration`` in ``n`` steps
     (tank walls ``W`` as in the plant)."""

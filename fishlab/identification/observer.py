@@ -342,7 +342,7 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _row_times(a, b, out):
     """``out = a @ b.T`` for ``a`` (3, n), ``b`` (n, n), summed as NumPy's matmul (OpenBLAS
     dgemm) sums these small products: the first product rounded, then one FMA per further
@@ -356,7 +356,7 @@ def _row_times(a, b, out):
             out[c, k] = acc
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _advance_kernel(times, poses, missing, tidx, Ad, G0, G1, started, base, t_base, y_base, t0,
                     last_t, last_inertial, last_measured, last_valid, max_gap, warm):  # fmt: skip
     """:meth:`PoseObserver.update` over many frames in one call (the same steps, compiled).
@@ -440,7 +440,7 @@ def _advance_kernel(times, poses, missing, tidx, Ad, G0, G1, started, base, t_ba
             last_inertial, last_measured, last_valid)  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _body_frame_many(inertial, extended):
     """:func:`_body_frame` of every row of ``inertial`` (n, 3, order)."""
     n = inertial.shape[0]

@@ -16,6 +16,12 @@ residual; allocating in one of them fails at compile time), the innermost ones a
 (``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
 emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
 that fin only. All of these leave the floating-point operations and their order unchanged.
+
+Every kernel releases the GIL (``nogil=True``, as do the plant's and the observer's): on a dask
+worker the trial runs in a thread beside the worker's event loop and its profiler, which wake
+every few milliseconds; a kernel that held the GIL made each wake-up wait for it and the trial
+for the wake-up (a thread waking every 5 ms slowed a trial by ~25 % with the GIL held, ~4 %
+with it released).
 """
 
 from __future__ import annotations
@@ -76,7 +82,7 @@ def make_work() -> Work:
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _new_work():
     """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
     return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
@@ -161,7 +167,7 @@ def _cubic_weights(t, wbuf, row):
     wbuf[row + 1, 3] = 0.5 * (3.0 * t2 - 2.0 * t)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _interp_k(table, s, a, grid, kbuf, row, wbuf):
     """Bicubic (Catmull-Rom) interpolant of a padded K table at ``(log zeta, gamma_A = a)``.
 
@@ -192,7 +198,7 @@ def _interp_k(table, s, a, grid, kbuf, row, wbuf):
         kbuf[row + 2, m] /= grid[3]
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def poly_k(kpoly, s, amp, kbuf, row):
     """K in closed form (:data:`K_POLY`) at ``(log zeta = s, gamma_A = amp)``: K to ``kbuf[row]``,
     dK/d(log zeta) to ``kbuf[row + 1]``, dK/d(gamma_A) to ``kbuf[row + 2]`` (as :func:`_interp_k`).
@@ -215,7 +221,7 @@ def poly_k(kpoly, s, amp, kbuf, row):
         kbuf[row + 2, m] = (c1 + 2.0 * c2 * x + c5 * g + c6 * ag) * dx
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def residual(p, model, r, jac, work):
     """Weighted residuals ``r = sqrt(Q) (u - v)``, their Jacobian w.r.t. ``p = (a, b, zeta)``
     (``a = gamma_AR^2``, ``b = gamma_AL^2``) and the cost ``r . r`` (eq. 39)."""
@@ -238,7 +244,7 @@ def _fin_k(kmode, table, kpoly, grid, c, amp, kbuf, row, wbuf, with_s=True):
         kbuf[row + 2, m] = kbuf[row + 2, m] / (2.0 * amp) if amp > 1e-150 else 0.0
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _residual(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc):
     """:func:`residual` on the unpacked fields, the zeta-only quantities from the cache ``zc`` (row 0,
     :func:`_zeta_terms`). The hot loops (:func:`polish`, :func:`_second_order_fd`) inline
@@ -288,7 +294,7 @@ def _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, k
     return f
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _solve_small(mat, rhs, free, out, A):
     """Solve ``mat x = rhs`` on the free variables (``x = 0`` on the others) by Gaussian
     elimination with partial pivoting; ``A`` is a (3, 4) scratch array. False if singular."""
@@ -344,7 +350,7 @@ def _solve_first_two(mat, rhs, out):
     return True
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _second_order_unit(p, r, sq_w, coef, free, H):
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (K = 1, analytic) to ``H`` on the free variables."""
     a, b, z = p[0], p[1], p[2]
@@ -431,7 +437,7 @@ def _fin_z_terms(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, z, t1,
         t2[m] = f * kbuf[row + 1, m] / z
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free, lo, hi,
                      q, r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
@@ -486,7 +492,7 @@ def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, k
             H[j, i] += 0.5 * acc
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def polish(p, lo, hi, model, max_iter, work, rtol):
     """Bound-constrained damped Newton (Levenberg-Marquardt on the full Hessian) from ``p``.
 
@@ -579,7 +585,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     return f
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def cost(p, model, work):
     """The model's cost (39) at ``p`` (scratch: rows 0 and 9-11 of ``work.ws``)."""
     ws = work.ws
@@ -588,7 +594,7 @@ def cost(p, model, work):
                      model.kpoly, model.grid, ws[0], ws[9:12], work.kbuf, work.wbuf, work.zc)  # fmt: skip
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _positive_definite(M, free, idx, L):
     """Whether ``M`` restricted to the free variables is positive definite (Cholesky pivots > 0);
     ``idx`` (3, int) and ``L`` (3, 3) are scratch."""
@@ -614,7 +620,7 @@ def _positive_definite(M, free, idx, L):
     return n > 0
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf,
                   wbuf, zc, j_tol, n_steps, gr):  # fmt: skip
     """Newton steps along the projected ``-grad J`` (free variables not pushed against a bound)
@@ -640,7 +646,7 @@ def _back_to_band(pn, fn, r, jac, lo, hi, free, v, sq_w, coef, kmode, k_right, k
     return fn
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     """Local refinement of the tie-break: ``min a + b`` subject to ``J(p) <= j_tol`` near ``p``.
 
@@ -769,7 +775,7 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
     return f
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, hi, best, warm):
     """Walk the valley floor from ``s_in`` (profile ``<= level``) towards ``s_out`` (above it):
     Illinois regula falsi on ``phi(s) - level``, warm-started from the inside end; ``best``
@@ -804,7 +810,7 @@ def _crossing(s_in, s_out, start, model, level, inner_iter, s_tol, work, q, lo, 
             side = 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def floor_walk(model, s_nodes, start, level, inner_iter, s_tol):
     """The valley floor's point of least amplitude with profile cost ``<= level``, in the basin of
     ``start`` (the tie-break's walk along zeta).
@@ -861,7 +867,7 @@ def _copy3(dst, src):
 _GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def profile(s, best, model, inner_iter, work, q, lo, hi):
     """``phi(s) = min over (a, b) of (39)`` at ``zeta = exp(s)``, warm-started from ``best``;
     the minimiser is left in ``q`` (``lo``, ``hi``: scratch for the pinned box)."""
@@ -873,7 +879,7 @@ def profile(s, best, model, inner_iter, work, q, lo, hi):
     return polish(q, lo, hi, model, inner_iter, work, 1e-15)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
     inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
@@ -887,7 +893,7 @@ def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     return f, g * q[2]
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Golden-section search in ``log zeta`` over ``[s_lo, s_hi]`` of the profile ``phi``
     (exact 2-D minimisation in ``(a, b)`` for each zeta); ``p`` becomes the best point seen.
@@ -927,7 +933,7 @@ def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     return f_best
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
     """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
     over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
@@ -1005,7 +1011,7 @@ def _argmin(row):
     return k_min
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward):
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
 
@@ -1078,7 +1084,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
             phi[i], pa[i], pb[i] = f, q[0], q[1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def fast_solve(model, tables, opts, phi, pa, pb, cands):
     """Fast solution of (39) (see :mod:`fishlab.control.allocation.fast`). Returns
     ``(a, b, zeta, i, j, k)`` with ``(i, j, k)`` the best grid node; fills the zeta profile
