@@ -501,7 +501,8 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     residual, where plain Gauss-Newton crawls. Variables at a bound with the gradient pointing
     outwards are held, and so is a variable with ``lo == hi`` (used to pin zeta); steps are
     projected onto the box and accepted only if the cost drops. Returns the final cost; ``p`` is
-    updated in place. Uses rows 0-26 of ``work.ws``.
+    updated in place. Uses rows 0-26 of ``work.ws``; leaves the residuals and the Jacobian at the
+    final ``p`` in rows 0 and 9-11.
     """
     ws = work.ws
     r, rn, r_tmp, q, step, pn, free, g, gn_diag = (ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7],
@@ -882,11 +883,12 @@ def profile(s, best, model, inner_iter, work, q, lo, hi):
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
-    inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
+    inner minimiser (left in ``q``), which holds with active amplitude bounds too. The residuals
+    and the Jacobian at ``q`` are the ones :func:`polish` leaves in ``work.ws`` (rows 0, 9-11:
+    computed at its final point, the same operations as a fresh :func:`residual` there)."""
     f = profile(s, start, model, inner_iter, work, q, lo, hi)
     r = work.ws[0]
     jac = work.ws[9:12]
-    residual(q, model, r, jac, work)
     g = 0.0
     for m in range(3):
         g += 2.0 * r[m] * jac[m, 2]
