@@ -555,6 +555,59 @@ def test_kernel_argmin_is_numpys():
         assert kernels._argmin(row) == int(np.argmin(row))
 
 
+
+def _plain_grid_scan(right, left, i, v, w):
+    """The grid scan of one zeta node as it was: every row, np.argmin's index."""
+    c_best, j_best, k_best = np.inf, 0, 0
+    for j in range(right.shape[1]):
+        with np.errstate(invalid="ignore", over="ignore"):  # inf - inf, 0 * inf: NaN, as in the kernel
+            e = (right[i, j] - v) + left[i]
+            row = w[0] * e[:, 0] * e[:, 0] + w[1] * e[:, 1] * e[:, 1] + w[2] * e[:, 2] * e[:, 2]
+        k = int(np.argmin(row))
+        if row[k] < c_best:
+            c_best, j_best, k_best = row[k], j, k
+    return c_best, j_best, k_best
+
+
+def test_kernel_grid_scan_skips_only_rows_that_cannot_win():
+    """kernels._grid_scan (rows skipped by the yaw term's bound, argmin only of rows below the
+    best) finds bitwise the best pair of the plain scan: on the solver's tables, with ties, with
+    the left yaw inputs falling, not monotone, NaN or infinite, and with weights that disable the
+    bound."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    _, tables, _, _ = _kernel_problem(controller_scaling(), 2)
+    rng = np.random.default_rng(4)
+    targets = random_targets(ROBOT, 40, 7, controller_scaling())
+    for n in range(200):
+        right, left = tables.right.copy(), tables.left.copy()
+        v = targets[n % len(targets)] * rng.uniform(0.5, 1.5, size=3)
+        w = np.array(AllocationSettings.default().weights, dtype=float)
+        if n % 8 == 1:
+            left = left[:, ::-1].copy()  # yaw inputs falling along k
+        elif n % 8 == 2:
+            left[:, rng.integers(0, left.shape[1]), 2] *= -3.0  # not monotone
+        elif n % 8 == 3:
+            left[rng.integers(0, left.shape[0]), rng.integers(0, left.shape[1]), rng.integers(0, 3)] = np.nan
+            right[rng.integers(0, right.shape[0]), rng.integers(0, right.shape[1]), 2] = np.nan
+        elif n % 8 == 4:
+            left[:, -1, 2] = np.inf
+            right[:, 0, 2] = -np.inf
+        elif n % 8 == 5:
+            right = np.round(right * 50.0) / 50.0  # ties
+            left = np.round(left * 50.0) / 50.0
+            v = np.round(v * 50.0) / 50.0
+        elif n % 8 == 6:
+            w = w * np.array([rng.choice([-1.0, 0.0, 1.0]), 1.0, rng.choice([0.0, np.inf, 1.0])])
+        left_t = np.ascontiguousarray(left.transpose(0, 2, 1))
+        row = np.empty(left.shape[1])
+        for i in range(right.shape[0]):
+            got = kernels._grid_scan(right, left_t, i, v[0], v[1], v[2], w[0], w[1], w[2], row)
+            want = _plain_grid_scan(right, left, i, v, w)
+            assert got[1:] == want[1:], (n, i)
+            assert np.float64(got[0]).tobytes() == np.float64(want[0]).tobytes(), (n, i)
+
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
     """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each

@@ -15,7 +15,10 @@ argument otherwise costs two atomic operations per call, more than the arithmeti
 residual; allocating in one of them fails at compile time), the innermost ones are inlined
 (``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
 emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
-that fin only. All of these leave the floating-point operations and their order unchanged.
+that fin only. The grid scan skips the rows that provably cannot hold a better pair (a lower bound
+from the yaw term, :func:`_grid_scan`), and the profile's slope reads the Jacobian the polish leaves.
+All of these leave the floating-point operations and their order unchanged for every value that
+enters a result.
 
 Every kernel releases the GIL (``nogil=True``, as do the plant's and the observer's): on a dask
 worker the trial runs in a thread beside the worker's event loop and its profiler, which wake
@@ -1013,6 +1016,81 @@ def _argmin(row):
     return k_min
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _above(e, up):
+    """The side of the sign change of ``e`` (``e >= 0`` for ``up``, else ``e < 0``)."""
+    return (e >= 0.0) == up
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)
+def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row):
+    """The best grid pair ``(cost, j, k)`` of zeta node ``i``: over the rows ``j`` (right fin) in
+    order, the first least cost of row ``j`` (:func:`_argmin` of ``row[k] = sum_m w_m e_m^2``,
+    ``e_m = right[i, j, m] - v_m + left_t[i, m, k]``) replaces the best if strictly lower; a row
+    with a NaN never does. ``row`` (n_amp) is scratch.
+
+    A row that provably cannot replace the best is skipped: each ``row[k]`` is at least its yaw
+    term ``w_2 e_2^2`` (the other terms are not negative, and rounding is monotone), and where the
+    left fin's yaw inputs are finite and monotone in ``k`` that term, as rounded, falls and then
+    rises along the row, so its least value is at the sign change of ``e_2`` (found by a pointer
+    that moves with ``j``); and the argmin is taken only of a row with a value below the best.
+    The skipped rows change nothing: the same best, bitwise.
+    """
+    n_a = right.shape[1]
+    l0 = left_t[i, 0]
+    l1 = left_t[i, 1]
+    l2 = left_t[i, 2]
+    prune = not w0 < 0.0 and not w1 < 0.0 and 0.0 < w2 < np.inf
+    up = prune
+    down = prune
+    for k in range(n_a):
+        if not math.isfinite(l2[k]):
+            up = down = False
+        if k > 0 and not l2[k - 1] <= l2[k]:
+            up = False
+        if k > 0 and not l2[k - 1] >= l2[k]:
+            down = False
+    prune = up or down
+    b = 0  # the row's first k on the far side of e_2's sign change
+    c_best = np.inf
+    j_best = 0
+    k_best = 0
+    for j in range(n_a):
+        r0 = right[i, j, 0] - v0
+        r1 = right[i, j, 1] - v1
+        r2 = right[i, j, 2] - v2
+        if prune and math.isfinite(r2):
+            while b > 0 and _above(r2 + l2[b - 1], up):
+                b -= 1
+            while b < n_a and not _above(r2 + l2[b], up):
+                b += 1
+            lb = np.inf
+            if b > 0:
+                e2 = r2 + l2[b - 1]
+                lb = w2 * e2 * e2
+            if b < n_a:
+                e2 = r2 + l2[b]
+                t2 = w2 * e2 * e2
+                if t2 < lb:
+                    lb = t2
+            if lb >= c_best:
+                continue
+        lower = False
+        for k in range(n_a):  # branch-free, vectorisable
+            e0 = r0 + l0[k]
+            e1 = r1 + l1[k]
+            e2 = r2 + l2[k]
+            x = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
+            row[k] = x
+            lower |= x < c_best
+        if not lower:  # no value below the best (NaN is not): the row cannot replace it
+            continue
+        k_min = _argmin(row)
+        if row[k_min] < c_best:
+            c_best, j_best, k_best = row[k_min], j, k_min
+    return c_best, j_best, k_best
+
+
 @numba.njit(cache=True, nogil=True)
 def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward):
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
@@ -1036,24 +1114,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
     grid_best[3] = np.inf
     row = np.empty(n_a)
     for i in range(n_z):
-        c_best = np.inf
-        j_best = 0
-        k_best = 0
-        l0 = left_t[i, 0]
-        l1 = left_t[i, 1]
-        l2 = left_t[i, 2]
-        for j in range(n_a):
-            r0 = right[i, j, 0] - v0
-            r1 = right[i, j, 1] - v1
-            r2 = right[i, j, 2] - v2
-            for k in range(n_a):  # branch-free, vectorisable
-                e0 = r0 + l0[k]
-                e1 = r1 + l1[k]
-                e2 = r2 + l2[k]
-                row[k] = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
-            k_min = _argmin(row)
-            if row[k_min] < c_best:
-                c_best, j_best, k_best = row[k_min], j, k_min
+        c_best, j_best, k_best = _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row)
         if c_best < grid_best[3]:
             grid_best[0], grid_best[1], grid_best[2], grid_best[3] = i, j_best, k_best, c_best
         z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
