@@ -13,7 +13,8 @@ Speed (every closed-loop step solves (39) once; ``benchmarks/trial.py``): the ke
 allocate nothing are compiled without numba's reference counting (``_nrt=False``: an array
 argument otherwise costs two atomic operations per call, more than the arithmetic of a
 residual; allocating in one of them fails at compile time), the innermost ones are inlined
-(``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
+(``inline="always"``, the finite-difference Hessian too: a call passing a dozen arrays costs
+as much as its arithmetic), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
 emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
 that fin only. The grid scan skips the rows that provably cannot hold a better pair (a lower bound
 from the yaw term, :func:`_grid_scan`), and the profile's slope reads the Jacobian the polish leaves.
@@ -440,7 +441,7 @@ def _fin_z_terms(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, z, t1,
         t2[m] = f * kbuf[row + 1, m] / z
 
 
-@numba.njit(cache=True, nogil=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free, lo, hi,
                      q, r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
