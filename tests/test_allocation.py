@@ -570,10 +570,10 @@ def _plain_grid_scan(right, left, i, v, w):
 
 
 def test_kernel_grid_scan_skips_only_rows_that_cannot_win():
-    """kernels._grid_scan (rows skipped by the yaw term's bound, argmin only of rows below the
-    best) finds bitwise the best pair of the plain scan: on the solver's tables, with ties, with
-    the left yaw inputs falling, not monotone, NaN or infinite, and with weights that disable the
-    bound."""
+    """kernels._grid_scan (a given row first, rows skipped by the yaw term's bound, argmin only of
+    rows that would win) finds bitwise the best pair of the plain scan: on the solver's tables,
+    with ties, with the left yaw inputs falling, not monotone, NaN or infinite, and with weights
+    that disable the bound."""
     from fishlab.control.allocation import kernels
     from fishlab.scaling import controller_scaling
 
@@ -602,11 +602,15 @@ def test_kernel_grid_scan_skips_only_rows_that_cannot_win():
             w = w * np.array([rng.choice([-1.0, 0.0, 1.0]), 1.0, rng.choice([0.0, np.inf, 1.0])])
         left_t = np.ascontiguousarray(left.transpose(0, 2, 1))
         row = np.empty(left.shape[1])
+        j0 = 0
         for i in range(right.shape[0]):
-            got = kernels._grid_scan(right, left_t, i, v[0], v[1], v[2], w[0], w[1], w[2], row)
+            if n % 3 == 2:
+                j0 = int(rng.integers(-2, right.shape[1] + 2))  # any row first (out of range: 0)
+            got = kernels._grid_scan(right, left_t, i, v[0], v[1], v[2], w[0], w[1], w[2], row, j0)
             want = _plain_grid_scan(right, left, i, v, w)
             assert got[1:] == want[1:], (n, i)
             assert np.float64(got[0]).tobytes() == np.float64(want[0]).tobytes(), (n, i)
+            j0 = got[1]  # as zeta_profile: the previous node's best row first
 
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():

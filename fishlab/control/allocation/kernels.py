@@ -337,8 +337,13 @@ def _solve_first_two(mat, rhs, out):
     """:func:`_solve_small` with free variables 0 and 1 only (zeta pinned): the same elimination
     with partial pivoting and the same back substitution, without the operations on the pinned
     row and column (they add or subtract zeros), so the same numbers up to the sign of a zero."""
-    a00, a01, a03 = mat[0, 0], mat[0, 1], rhs[0]
-    a10, a11, a13 = mat[1, 0], mat[1, 1], rhs[1]
+    return _solve_two(mat[0, 0], mat[0, 1], mat[1, 0], mat[1, 1], rhs[0], rhs[1], out)
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _solve_two(a00, a01, a10, a11, a03, a13, out):
+    """:func:`_solve_first_two` of the matrix ``((a00, a01), (a10, a11))`` and right-hand side
+    ``(a03, a13)`` given as scalars."""
     if abs(a10) > abs(a00):
         a00, a01, a03, a10, a11, a13 = a10, a11, a13, a00, a01, a03
     if a00 == 0.0:
@@ -542,19 +547,26 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
                              lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
+        # the damping's diagonal scale, the same for every try
+        d0 = gn_diag[0] + 1e-12 * trace
+        d1 = gn_diag[1] + 1e-12 * trace
+        d2 = gn_diag[2] + 1e-12 * trace
         pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
+        h00, h01, h10, h11, mg0, mg1 = H[0, 0], H[0, 1], H[1, 0], H[1, 1], -g[0], -g[1]
         accepted = False
         fn = f
         for _try in range(40):
-            for i in range(3):
-                for j in range(3):
-                    M[i, j] = H[i, j]
-                M[i, i] += lm * (gn_diag[i] + 1e-12 * trace) + 1e-300
-            for i in range(3):
-                q[i] = -g[i]
-            if pinned:
-                ok = _solve_first_two(M, q, step)
+            if pinned:  # the 2x2 system in scalars: only its entries of M and -g are read
+                ok = _solve_two(h00 + (lm * d0 + 1e-300), h01, h10, h11 + (lm * d1 + 1e-300), mg0, mg1, step)
             else:
+                for i in range(3):
+                    for j in range(3):
+                        M[i, j] = H[i, j]
+                M[0, 0] += lm * d0 + 1e-300
+                M[1, 1] += lm * d1 + 1e-300
+                M[2, 2] += lm * d2 + 1e-300
+                for i in range(3):
+                    q[i] = -g[i]
                 ok = _solve_small(M, q, free, step, A)
             descent = 0.0
             for i in range(3):
@@ -1024,18 +1036,20 @@ def _above(e, up):
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
-def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row):
-    """The best grid pair ``(cost, j, k)`` of zeta node ``i``: over the rows ``j`` (right fin) in
-    order, the first least cost of row ``j`` (:func:`_argmin` of ``row[k] = sum_m w_m e_m^2``,
-    ``e_m = right[i, j, m] - v_m + left_t[i, m, k]``) replaces the best if strictly lower; a row
-    with a NaN never does. ``row`` (n_amp) is scratch.
+def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row, j0):
+    """The best grid pair ``(cost, j, k)`` of zeta node ``i``: the first least cost over the rows
+    ``j`` (right fin) in order, and in row ``j`` its first least (:func:`_argmin` of ``row[k] =
+    sum_m w_m e_m^2``, ``e_m = right[i, j, m] - v_m + left_t[i, m, k]``); a row with a NaN never
+    counts; ``(inf, 0, 0)`` if no row does. ``row`` (n_amp) is scratch.
 
-    A row that provably cannot replace the best is skipped: each ``row[k]`` is at least its yaw
-    term ``w_2 e_2^2`` (the other terms are not negative, and rounding is monotone), and where the
-    left fin's yaw inputs are finite and monotone in ``k`` that term, as rounded, falls and then
-    rises along the row, so its least value is at the sign change of ``e_2`` (found by a pointer
-    that moves with ``j``); and the argmin is taken only of a row with a value below the best.
-    The skipped rows change nothing: the same best, bitwise.
+    Row ``j0`` (the previous node's best row: a low cost early) is visited first, then the others
+    in order, a row replacing the best if lower, or as low with a lower ``j``: the pair the plain
+    scan in order finds. A row that provably cannot replace the best is skipped: each ``row[k]``
+    is at least its yaw term ``w_2 e_2^2`` (the other terms are not negative, and rounding is
+    monotone), and where the left fin's yaw inputs are finite and monotone in ``k`` that term, as
+    rounded, falls and then rises along the row, so its least value is at the sign change of
+    ``e_2`` (found by a pointer that moves with ``j``); and the argmin is taken only of a row with
+    a value that would replace the best. The skipped rows change nothing: the same pair, bitwise.
     """
     n_a = right.shape[1]
     l0 = left_t[i, 0]
@@ -1052,14 +1066,23 @@ def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row):
         if k > 0 and not l2[k - 1] >= l2[k]:
             down = False
     prune = up or down
+    if not 0 <= j0 < n_a:
+        j0 = 0
     b = 0  # the row's first k on the far side of e_2's sign change
     c_best = np.inf
-    j_best = 0
+    j_best = n_a  # none yet: no tie wins against it (a cost as low as inf never replaces)
     k_best = 0
-    for j in range(n_a):
+    for t in range(n_a + 1):
+        if t == 0:
+            j = j0
+        else:
+            j = t - 1
+            if j == j0:
+                continue
         r0 = right[i, j, 0] - v0
         r1 = right[i, j, 1] - v1
         r2 = right[i, j, 2] - v2
+        tie = j < j_best and c_best < np.inf  # an equal cost replaces the best
         if prune and math.isfinite(r2):
             while b > 0 and _above(r2 + l2[b - 1], up):
                 b -= 1
@@ -1074,7 +1097,7 @@ def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row):
                 t2 = w2 * e2 * e2
                 if t2 < lb:
                     lb = t2
-            if lb >= c_best:
+            if lb > c_best or (lb >= c_best and not tie):
                 continue
         lower = False
         for k in range(n_a):  # branch-free, vectorisable
@@ -1083,12 +1106,15 @@ def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row):
             e2 = r2 + l2[k]
             x = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
             row[k] = x
-            lower |= x < c_best
-        if not lower:  # no value below the best (NaN is not): the row cannot replace it
+            lower |= (x < c_best) | (tie & (x == c_best))
+        if not lower:  # no value that would replace the best (NaN would not): skip the argmin
             continue
         k_min = _argmin(row)
-        if row[k_min] < c_best:
-            c_best, j_best, k_best = row[k_min], j, k_min
+        x = row[k_min]
+        if x < c_best or (tie and x == c_best):
+            c_best, j_best, k_best = x, j, k_min
+    if j_best == n_a:
+        j_best = 0
     return c_best, j_best, k_best
 
 
@@ -1114,8 +1140,9 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
     q, lo2, hi2 = ws[27], ws[29], ws[30]
     grid_best[3] = np.inf
     row = np.empty(n_a)
+    j_best = 0
     for i in range(n_z):
-        c_best, j_best, k_best = _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row)
+        c_best, j_best, k_best = _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row, j_best)
         if c_best < grid_best[3]:
             grid_best[0], grid_best[1], grid_best[2], grid_best[3] = i, j_best, k_best, c_best
         z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
