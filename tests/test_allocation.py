@@ -556,6 +556,42 @@ def test_kernel_argmin_is_numpys():
 
 
 
+def test_kernel_resumed_polish_is_bitwise_a_run_from_the_start():
+    """kernels.polish resumed from the record of a shorter run from the same start (fewer
+    iterations, larger rtol: the zeta profile's runs, which the 1-D search resumes) ends bitwise
+    where a run from the start ends: point, cost, residuals and Jacobian."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    ctx, _, model, work = _kernel_problem(controller_scaling(), 1)
+    rng = np.random.default_rng(8)
+    ws = work.ws
+    n_resumed = 0
+    for n in range(120):
+        start = _random_point(ctx, rng)
+        if n % 6 == 0:
+            start[n % 12 // 6] = 0.0  # a fin at rest
+        z = start[2]
+        lo, hi = np.array([0.0, 0.0, z]), np.array([ctx.amp_max**2, ctx.amp_max**2, z])
+        short_iter, short_rtol = (20, 1e-8) if n % 3 else (int(rng.integers(1, 6)), 1e-6)
+        q = start.copy()
+        f = kernels.polish(q, lo, hi, model, short_iter, work, short_rtol)
+        rec = np.empty(kernels._CK_LEN)
+        kernels._save_run(ws, start[0], start[1], q, f, rec)
+        q_ref = start.copy()
+        f_ref = kernels.polish(q_ref, lo, hi, model, 40, work, 1e-15)
+        r_ref, j_ref = ws[0].copy(), ws[9:12].copy()
+        kernels._load_run(ws, rec)
+        q_res = start.copy()
+        f_res = kernels.polish(q_res, lo, hi, model, 40, work, 1e-15)
+        assert ws[33, 0] == 0.0  # the resumption is used once
+        assert np.float64(f_res).tobytes() == np.float64(f_ref).tobytes(), n
+        assert q_res.tobytes() == q_ref.tobytes() and ws[0].tobytes() == r_ref.tobytes(), n
+        assert ws[9:12].tobytes() == j_ref.tobytes(), n
+        n_resumed += rec[6] > 0
+    assert n_resumed > 60
+
+
 def _plain_grid_scan(right, left, i, v, w):
     """The grid scan of one zeta node as it was: every row, np.argmin's index."""
     c_best, j_best, k_best = np.inf, 0, 0

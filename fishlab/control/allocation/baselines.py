@@ -84,7 +84,7 @@ def _ga_tie_break(ctx: ProblemContext, v, w, settings: AllocationSettings, x_bes
     s, ds = math.log(p[2]), tables.s_nodes[1] - tables.s_nodes[0]
     s_tol = settings.fast_zeta_tol * (tables.s_nodes[-1] - tables.s_nodes[0])
     kernels.nested(p, max(s - ds, tables.s_nodes[0]), min(s + ds, tables.s_nodes[-1]), model,
-                   settings.fast_inner_iter, s_tol, work)  # fmt: skip
+                   settings.fast_inner_iter, s_tol, work, kernels.no_resume())  # fmt: skip
     kernels.polish(p, lo, hi, model, settings.fast_max_iter, work, 1e-15)
     if not tables.exact:
         p = defect_correction(ctx, tables, p, v, w, settings)

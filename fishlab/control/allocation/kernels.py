@@ -17,7 +17,9 @@ residual; allocating in one of them fails at compile time), the innermost ones a
 as much as its arithmetic), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
 emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
 that fin only. The grid scan skips the rows that provably cannot hold a better pair (a lower bound
-from the yaw term, :func:`_grid_scan`), and the profile's slope reads the Jacobian the polish leaves.
+from the yaw term, :func:`_grid_scan`), the profile's slope reads the Jacobian the polish leaves,
+and the 1-D search resumes the zeta profile's runs it would repeat from their start
+(:func:`_save_run`, :func:`nested`: every iteration of a shorter run is one of the longer run's).
 All of these leave the floating-point operations and their order unchanged for every value that
 enters a result.
 
@@ -53,8 +55,9 @@ Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "kmode", "k_right", "k_le
 K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
-#: (4, 4) interpolation weights, ``ws`` (32, 3) vectors and 3x3 matrices of the Newton steps
-#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
+#: (4, 4) interpolation weights, ``ws`` (35, 3) vectors and 3x3 matrices of the Newton steps
+#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches, 32-34 the state a :func:`polish` ends or
+#: resumes with, :data:`_CK_LEN`), ``ws_a`` (3, 4) the elimination matrix,
 #: ``zc`` (2, :data:`_ZC_SIZE`) the quantities of one zeta (:func:`_zeta_terms`; row 0 at the
 #: current point, row 1 at the zeta of a finite-difference step).
 Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
@@ -62,6 +65,12 @@ Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
 #: Length of a :func:`_zeta_terms` row: ``(zeta, h, dh, k, dk, log zeta, g, |g|, sign g)`` and, for
 #: :data:`K_POLY`, seven products of the coefficients with the zeta-only features per component.
 _ZC_SIZE = 9 + 7 * 3
+
+#: Length of a record of a :func:`polish` run (:func:`_save_run`): its start ``(a, b)``, its end
+#: ``(a, b)``, cost, damping, iterations done, last decrease (NaN: it ended as every longer run
+#: would, the cost 0 or no step accepted), residuals (3) and Jacobian (9) at the end; index 20 of a
+#: resume record (:func:`nested`) says whether it is used.
+_CK_LEN = 20
 
 #: Options of :func:`fast_solve` (see ``[fast]`` of ``data/allocation.toml``).
 FastOptions = namedtuple(
@@ -80,16 +89,21 @@ def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
     return Model(v, w, np.sqrt(w), coef, int(kmode), k_right, k_left, kpoly, grid)
 
 
+def no_resume() -> np.ndarray:
+    """The ``resume`` argument of :func:`nested` that resumes no run."""
+    return np.zeros((2, _CK_LEN + 1))
+
+
 def make_work() -> Work:
     """Fresh scratch memory for the kernels."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.zeros((35, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True)
 def _new_work():
     """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.zeros((35, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
@@ -511,7 +525,14 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     outwards are held, and so is a variable with ``lo == hi`` (used to pin zeta); steps are
     projected onto the box and accepted only if the cost drops. Returns the final cost; ``p`` is
     updated in place. Uses rows 0-26 of ``work.ws``; leaves the residuals and the Jacobian at the
-    final ``p`` in rows 0 and 9-11.
+    final ``p`` in rows 0 and 9-11, and its damping, iterations done and last decrease (NaN if it
+    ended by a cost of 0 or no accepted step) in row 32.
+
+    Resumption (``work.ws[33, 0]`` set, by :func:`_load_run`): ``p``'s amplitudes, the residuals,
+    the Jacobian, the cost and row 32 are those a run from the same start with at least this
+    ``rtol`` and at most this ``max_iter`` ended with, and the run continues from there: every
+    iteration of that run is one this run would make (a larger ``rtol`` stops no later), so the
+    result is bitwise that of a run from the start.
     """
     ws = work.ws
     r, rn, r_tmp, q, step, pn, free, g, gn_diag = (ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7],
@@ -522,10 +543,23 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
     kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
     _forget_zeta(zc)
-    f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+    state, resume = ws[32], ws[33]
+    k0 = 0
+    last = np.nan
     lm = 1e-6
-    for _ in range(max_iter):
+    if resume[0] != 0.0:
+        resume[0] = 0.0
+        f = resume[1]
+        p[0], p[1] = ws[34, 0], ws[34, 1]
+        lm, k0, last = state[0], int(state[1]), state[2]
+        if last != last or last <= rtol * f:  # where that run stopped, this one stops
+            return f
+    else:
+        f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+    done = k0
+    for it in range(k0, max_iter):
         if f == 0.0:
+            last = np.nan
             break
         for i in range(3):
             g[i] = 0.0
@@ -588,6 +622,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 break
             lm = max(lm * 10.0, 1e-6)
         if not accepted:
+            last = np.nan
             break
         for i in range(3):
             p[i] = pn[i]
@@ -597,9 +632,42 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         decrease = f - fn
         f = fn
         lm = lm / 10.0
+        done = it + 1
+        last = decrease
         if decrease <= rtol * f:
             break
+    state[0], state[1], state[2] = lm, done, last
     return f
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _save_run(ws, a0, b0, p, f, out):
+    """The record (:data:`_CK_LEN`) of the :func:`polish` run from ``(a0, b0)`` that just ended at
+    ``p`` with cost ``f`` (its state from ``ws``) into ``out``."""
+    out[0], out[1], out[2], out[3], out[4] = a0, b0, p[0], p[1], f
+    out[5], out[6], out[7] = ws[32, 0], ws[32, 1], ws[32, 2]
+    for m in range(3):
+        out[8 + m] = ws[0, m]
+        for j in range(3):
+            out[11 + 3 * m + j] = ws[9 + m, j]
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _load_run(ws, rec):
+    """Make the next :func:`polish` resume the run of the record ``rec`` (:func:`_save_run`)."""
+    ws[33, 0], ws[33, 1] = 1.0, rec[4]
+    ws[34, 0], ws[34, 1] = rec[2], rec[3]
+    ws[32, 0], ws[32, 1], ws[32, 2] = rec[5], rec[6], rec[7]
+    for m in range(3):
+        ws[0, m] = rec[8 + m]
+        for j in range(3):
+            ws[9 + m, j] = rec[11 + 3 * m + j]
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _same_bits(x, y):
+    """Whether two floats are the same number with the same sign (not NaN)."""
+    return x == y and (x != 0.0 or math.copysign(1.0, x) == math.copysign(1.0, y))
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
@@ -952,21 +1020,28 @@ def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
-def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
+def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work, resume):
     """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
     over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
     safeguard) when the end slopes bracket a minimum, else by golden section; ``p`` becomes the
-    best point seen, returns its cost."""
+    best point seen, returns its cost. Where ``resume[0]`` (``resume[1]``) is marked (index
+    :data:`_CK_LEN`), the profile at ``s_lo`` (``s_hi``) resumes that :func:`polish` run, one from
+    ``p``'s amplitudes at that zeta (:func:`fast_solve`): bitwise the same profile, fewer
+    iterations."""
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
     grid = model.grid
     start = ws[31]  # (a, b) of the warm start
     start[0], start[1] = p[0], p[1]
     f_best = np.inf
+    if resume[0, _CK_LEN] != 0.0:
+        _load_run(ws, resume[0])
     fa, ga = _profile_slope(s_lo, start, model, inner_iter, work, q, lo, hi)
     if fa < f_best:
         f_best = fa
         _copy3(best, q)
+    if resume[1, _CK_LEN] != 0.0:
+        _load_run(ws, resume[1])
     fb, gb = _profile_slope(s_hi, start, model, inner_iter, work, q, lo, hi)
     if fb < f_best:
         f_best = fb
@@ -1120,6 +1195,13 @@ def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row, j0):
 
 @numba.njit(cache=True, nogil=True)
 def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward):
+    """:func:`_zeta_profile` (see there), the records of its runs discarded."""
+    runs = np.full((2, tables.right.shape[0], _CK_LEN), np.nan)
+    _zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward, runs)
+
+
+@numba.njit(cache=True, nogil=True)
+def _zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward, runs):
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
 
     The 3-D grid (two per-fin tables sharing zeta) gives, for each zeta node, its best
@@ -1127,7 +1209,9 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
     damped Newton in ``(a, b) = (gamma_AR^2, gamma_AL^2)`` finds the minimum. Fills ``phi``,
     ``pa``, ``pb`` and ``grid_best = (i, j, k, cost)`` of the best grid node. With
     ``backward`` a second, backward continuation pass follows (a basin found at a high zeta
-    may extend to lower ones).
+    may extend to lower ones). The records (:func:`_save_run`) of the continued runs go to
+    ``runs[0, i]`` (forward, from node ``i - 1``'s solution) and ``runs[1, i]`` (backward, from
+    node ``i + 1``'s); the other rows are left as they are.
     """
     right, left, a_nodes, s_nodes = tables.right, tables.left, tables.a_nodes, tables.s_nodes
     grid = model.grid
@@ -1157,6 +1241,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
         if i > 0:
             q[0], q[1], q[2] = pa[i - 1], pb[i - 1], z
             f = polish(q, lo2, hi2, model, inner_iter, work, 1e-8)
+            _save_run(ws, pa[i - 1], pb[i - 1], q, f, runs[0, i])
             phi[i], pa[i], pb[i] = f, q[0], q[1]
         if fresh:
             q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
@@ -1171,6 +1256,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
         f = polish(q, lo2, hi2, model, inner_iter, work, 1e-8)
+        _save_run(ws, pa[i + 1], pb[i + 1], q, f, runs[1, i])
         if f < phi[i]:
             phi[i], pa[i], pb[i] = f, q[0], q[1]
 
@@ -1187,7 +1273,8 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     n_z = tables.right.shape[0]
     work = _new_work()
     grid_best = np.empty(4)
-    zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT)
+    runs = np.full((2, n_z, _CK_LEN), np.nan)
+    _zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT, runs)
     # the n_polish lowest local minima of the profile (a plateau counts once)
     best_c = np.full(n_polish, np.inf)
     best_i = np.zeros(n_polish, dtype=np.int64)
@@ -1233,12 +1320,24 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     s_tol = opts.zeta_tol * (s_nodes[n_z - 1] - s_nodes[0])
     for c in range(cands.shape[0]):
         cands[c, 3] = np.inf
+    # the profile's runs the 1-D search would repeat: at node i - 1 from node i's solution (the
+    # backward pass's), at node i + 1 from it (the forward pass's, if the backward one kept it);
+    # they stopped no later (rtol 1e-8 >= 1e-15, profile_iter iterations <= inner_iter)
+    resume = np.zeros((2, _CK_LEN + 1))
     for c in range(n_cand):
         i = cand[c]
         p[0], p[1], p[2] = pa[i], pb[i], min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
         s_lo = s_nodes[max(i - 1, 0)]
         s_hi = s_nodes[min(i + 1, n_z - 1)]
-        nested(p, s_lo, s_hi, model, opts.inner_iter, s_tol, work)
+        for e in range(2):
+            node, row = (i - 1, 1) if e == 0 else (i + 1, 0)
+            resume[e, _CK_LEN] = 0.0
+            if opts.profile_iter >= 1 and 0 <= node < n_z:
+                rec = runs[row, node]
+                if _same_bits(rec[0], pa[i]) and _same_bits(rec[1], pb[i]) and rec[6] <= opts.inner_iter:
+                    resume[e, :_CK_LEN] = rec
+                    resume[e, _CK_LEN] = 1.0
+        nested(p, s_lo, s_hi, model, opts.inner_iter, s_tol, work, resume)
         f = polish(p, lo, hi, model, opts.max_iter, work, 1e-15)
         cands[c, 0], cands[c, 1], cands[c, 2], cands[c, 3] = p[0], p[1], p[2], f
         if f < f_best:
