@@ -565,15 +565,19 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             g[i] = 0.0
             for m in range(3):
                 g[i] += jac[m, i] * r[m]
+        for i in range(3):
+            held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
+            free[i] = 0.0 if held else 1.0
+        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
+        for i in range(3):
             for j in range(3):
+                if pinned and (i == 2) != (j == 2):
+                    continue  # zeta pinned: the 2x2 solve reads no entry of H between zeta and a fin
                 acc = 0.0
                 for m in range(3):
                     acc += jac[m, i] * jac[m, j]
                 H[i, j] = acc
             gn_diag[i] = H[i, i]
-        for i in range(3):
-            held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
-            free[i] = 0.0 if held else 1.0
         # second-order term sum_m r_m d^2 r_m / dp_i dp_j on the free variables
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
@@ -585,7 +589,6 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         d0 = gn_diag[0] + 1e-12 * trace
         d1 = gn_diag[1] + 1e-12 * trace
         d2 = gn_diag[2] + 1e-12 * trace
-        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
         h00, h01, h10, h11, mg0, mg1 = H[0, 0], H[0, 1], H[1, 0], H[1, 1], -g[0], -g[1]
         accepted = False
         fn = f
