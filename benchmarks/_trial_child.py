@@ -36,9 +36,9 @@ def main() -> None:
         request = json.loads(line)
         trial = run_trial(request["controller"], seed=int(request["seed"]))
         np.savez(request["out"], **{k: np.asarray(getattr(trial, k)) for k in ARRAYS})
+        metrics = {k: float(v) for k, v in trial.metrics().items() if k != "solve_time_s"}
         print(json.dumps({"wall": trial.wall_time, "control": float(np.sum(trial.solve_times)),
-                          "step_median": float(np.median(trial.solve_times)),
-                          "metrics": {k: float(v) for k, v in trial.metrics().items() if k != "solve_time_s"}}),
+                          "step_median": float(np.median(trial.solve_times)), "metrics": metrics}),
               flush=True)  # fmt: skip
 
 

@@ -115,7 +115,7 @@ class _Child:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)  # fmt: skip
         hello = json.loads(self._line())
         if not Path(hello["fishlab"]).resolve().is_relative_to(root.resolve()):
-            raise RuntimeError(f"{label}: the child imported {hello['fishlab']}, not the fishlab under {root}")
+            raise RuntimeError(f"{label}: the child imported {hello['fishlab']}, not the one under {root}")
 
     def _line(self) -> str:
         line = self.proc.stdout.readline()
@@ -151,8 +151,9 @@ def _compare(a: Path, b: Path) -> tuple[bool, float]:
 
 
 def _side_by_side(baseline: Path, controllers, repeat: int) -> None:
-    print(f"side by side: baseline {baseline.name} against this checkout, 240 s trials, seeds 0..{repeat - 1} "
-          "interleaved (first run: the baseline compiles its numba kernels, ~1 min)", flush=True)  # fmt: skip
+    print(f"side by side: baseline {baseline.name} against this checkout, 240 s trials, "
+          f"seeds 0..{repeat - 1} interleaved (first run: the baseline compiles its numba kernels, "
+          "~1 min)", flush=True)  # fmt: skip
     children = {"baseline": _Child(baseline, "baseline"), "current": _Child(REPO, "current")}
     print(f"{'controller':<14}{'baseline (s)':>13}{'current (s)':>12}{'speed-up':>10}{'target':>8}"
           f"{'3x goal (s)':>12}  {'trials':<40}")  # fmt: skip
@@ -207,21 +208,22 @@ def main() -> None:
             _side_by_side(baseline, args.controller, args.repeat)
             print(f"(when the 3x target was set a backstepping trial took {TARGET_SET_AT_S} s on the loop of "
                   "that time, which did less work: no tie-break, interpolated scaling)")  # fmt: skip
-    print(f"\nthis checkout, one trial each: {'controller':<14}{'trial (s)':>10}{'target (s)':>11}{'plant':>8}"
-          f"{'observer':>10}{'control':>9}{'step med (ms)':>15}")  # fmt: skip
+    print(f"\nthis checkout, one trial each: {'controller':<14}{'trial (s)':>10}{'target (s)':>11}"
+          f"{'plant':>8}{'observer':>10}{'control':>9}{'step med (ms)':>15}")  # fmt: skip
     for name in args.controller:
         run_trial(name, duration=5.0)  # warm-up
         trial = run_trial(name, seed=0)
         parts = _parts(trial)
         flag = "ok" if trial.wall_time <= TARGET_S else "SLOWER"
         print(f"{'':<30}{name:<14}{trial.wall_time:>10.2f}{TARGET_S:>11.1f}{parts['plant']:>8.2f}"
-              f"{parts['observer']:>10.3f}{parts['controller']:>9.2f}{1e3 * np.median(trial.solve_times):>15.2f}"
-              f"  {flag}")  # fmt: skip
+              f"{parts['observer']:>10.3f}{parts['controller']:>9.2f}"
+              f"{1e3 * np.median(trial.solve_times):>15.2f}  {flag}")  # fmt: skip
     load_after = os.getloadavg()
     print("parts are seconds per trial: 'plant' the fin-resolved plant alone (fins still), 'observer' "
           "PoseObserver.update_many once per control period (as run_trial), 'control' the sum of the "
-          f"controller's step times; load average (1, 5, 15 min) before {tuple(round(x, 2) for x in load_before)}, "
-          f"after {tuple(round(x, 2) for x in load_after)}; OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
+          "controller's step times; load average (1, 5, 15 min) before "
+          f"{tuple(round(x, 2) for x in load_before)}, after {tuple(round(x, 2) for x in load_after)}; "
+          f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
 
 
 if __name__ == "__main__":
