@@ -555,6 +555,99 @@ def test_kernel_argmin_is_numpys():
         assert kernels._argmin(row) == int(np.argmin(row))
 
 
+
+def test_kernel_resumed_polish_is_bitwise_a_run_from_the_start():
+    """kernels.polish resumed from the record of a shorter run from the same start (fewer
+    iterations, larger rtol: the zeta profile's runs, which the 1-D search resumes) ends bitwise
+    where a run from the start ends: point, cost, residuals and Jacobian."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    ctx, _, model, work = _kernel_problem(controller_scaling(), 1)
+    rng = np.random.default_rng(8)
+    ws = work.ws
+    n_resumed = 0
+    for n in range(120):
+        start = _random_point(ctx, rng)
+        if n % 6 == 0:
+            start[n % 12 // 6] = 0.0  # a fin at rest
+        z = start[2]
+        lo, hi = np.array([0.0, 0.0, z]), np.array([ctx.amp_max**2, ctx.amp_max**2, z])
+        short_iter, short_rtol = (20, 1e-8) if n % 3 else (int(rng.integers(1, 6)), 1e-6)
+        q = start.copy()
+        f = kernels.polish(q, lo, hi, model, short_iter, work, short_rtol)
+        rec = np.empty(kernels._CK_LEN)
+        kernels._save_run(ws, start[0], start[1], q, f, rec)
+        q_ref = start.copy()
+        f_ref = kernels.polish(q_ref, lo, hi, model, 40, work, 1e-15)
+        r_ref, j_ref = ws[0].copy(), ws[9:12].copy()
+        kernels._load_run(ws, rec)
+        q_res = start.copy()
+        f_res = kernels.polish(q_res, lo, hi, model, 40, work, 1e-15)
+        assert ws[33, 0] == 0.0  # the resumption is used once
+        assert np.float64(f_res).tobytes() == np.float64(f_ref).tobytes(), n
+        assert q_res.tobytes() == q_ref.tobytes() and ws[0].tobytes() == r_ref.tobytes(), n
+        assert ws[9:12].tobytes() == j_ref.tobytes(), n
+        n_resumed += rec[6] > 0
+    assert n_resumed > 60
+
+
+def _plain_grid_scan(right, left, i, v, w):
+    """The grid scan of one zeta node as it was: every row, np.argmin's index."""
+    c_best, j_best, k_best = np.inf, 0, 0
+    for j in range(right.shape[1]):
+        with np.errstate(invalid="ignore", over="ignore"):  # inf - inf, 0 * inf: NaN, as in the kernel
+            e = (right[i, j] - v) + left[i]
+            row = w[0] * e[:, 0] * e[:, 0] + w[1] * e[:, 1] * e[:, 1] + w[2] * e[:, 2] * e[:, 2]
+        k = int(np.argmin(row))
+        if row[k] < c_best:
+            c_best, j_best, k_best = row[k], j, k
+    return c_best, j_best, k_best
+
+
+def test_kernel_grid_scan_skips_only_rows_that_cannot_win():
+    """kernels._grid_scan (a given row first, rows skipped by the yaw term's bound, argmin only of
+    rows that would win) finds bitwise the best pair of the plain scan: on the solver's tables,
+    with ties, with the left yaw inputs falling, not monotone, NaN or infinite, and with weights
+    that disable the bound."""
+    from fishlab.control.allocation import kernels
+    from fishlab.scaling import controller_scaling
+
+    _, tables, _, _ = _kernel_problem(controller_scaling(), 2)
+    rng = np.random.default_rng(4)
+    targets = random_targets(ROBOT, 40, 7, controller_scaling())
+    for n in range(200):
+        right, left = tables.right.copy(), tables.left.copy()
+        v = targets[n % len(targets)] * rng.uniform(0.5, 1.5, size=3)
+        w = np.array(AllocationSettings.default().weights, dtype=float)
+        if n % 8 == 1:
+            left = left[:, ::-1].copy()  # yaw inputs falling along k
+        elif n % 8 == 2:
+            left[:, rng.integers(0, left.shape[1]), 2] *= -3.0  # not monotone
+        elif n % 8 == 3:
+            left[rng.integers(0, left.shape[0]), rng.integers(0, left.shape[1]), rng.integers(0, 3)] = np.nan
+            right[rng.integers(0, right.shape[0]), rng.integers(0, right.shape[1]), 2] = np.nan
+        elif n % 8 == 4:
+            left[:, -1, 2] = np.inf
+            right[:, 0, 2] = -np.inf
+        elif n % 8 == 5:
+            right = np.round(right * 50.0) / 50.0  # ties
+            left = np.round(left * 50.0) / 50.0
+            v = np.round(v * 50.0) / 50.0
+        elif n % 8 == 6:
+            w = w * np.array([rng.choice([-1.0, 0.0, 1.0]), 1.0, rng.choice([0.0, np.inf, 1.0])])
+        left_t = np.ascontiguousarray(left.transpose(0, 2, 1))
+        row = np.empty(left.shape[1])
+        j0 = 0
+        for i in range(right.shape[0]):
+            if n % 3 == 2:
+                j0 = int(rng.integers(-2, right.shape[1] + 2))  # any row first (out of range: 0)
+            got = kernels._grid_scan(right, left_t, i, v[0], v[1], v[2], w[0], w[1], w[2], row, j0)
+            want = _plain_grid_scan(right, left, i, v, w)
+            assert got[1:] == want[1:], (n, i)
+            assert np.float64(got[0]).tobytes() == np.float64(want[0]).tobytes(), (n, i)
+            j0 = got[1]  # as zeta_profile: the previous node's best row first
+
 # --- beyond the paper: free biases --------------------------------------------------------------
 def test_free_bias_reaches_a_sway_target_the_fixed_bias_cannot():
     """With gamma_0 fixed the sway input is tied to the yaw input; freeing the biases tilts each

@@ -13,9 +13,15 @@ Speed (every closed-loop step solves (39) once; ``benchmarks/trial.py``): the ke
 allocate nothing are compiled without numba's reference counting (``_nrt=False``: an array
 argument otherwise costs two atomic operations per call, more than the arithmetic of a
 residual; allocating in one of them fails at compile time), the innermost ones are inlined
-(``inline="always"``), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
+(``inline="always"``, the finite-difference Hessian too: a call passing a dozen arrays costs
+as much as its arithmetic), the quantities of one zeta are cached in ``Work.zc`` (:func:`_zeta_terms`,
 emptied at each entry point) and a finite-difference step in one fin's amplitude recomputes
-that fin only. All of these leave the floating-point operations and their order unchanged.
+that fin only. The grid scan skips the rows that provably cannot hold a better pair (a lower bound
+from the yaw term, :func:`_grid_scan`), the profile's slope reads the Jacobian the polish leaves,
+and the 1-D search resumes the zeta profile's runs it would repeat from their start
+(:func:`_save_run`, :func:`nested`: every iteration of a shorter run is one of the longer run's).
+All of these leave the floating-point operations and their order unchanged for every value that
+enters a result.
 
 Every kernel releases the GIL (``nogil=True``, as do the plant's and the observer's): on a dask
 worker the trial runs in a thread beside the worker's event loop and its profiler, which wake
@@ -49,8 +55,9 @@ Model = namedtuple("Model", ["v", "w", "sq_w", "coef", "kmode", "k_right", "k_le
 K_UNIT, K_TABLE, K_POLY = 0, 1, 2
 
 #: Scratch memory of the kernels: ``kbuf`` (6, 3) K and its derivatives of both fins, ``wbuf``
-#: (4, 4) interpolation weights, ``ws`` (32, 3) vectors and 3x3 matrices of the Newton steps
-#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches), ``ws_a`` (3, 4) the elimination matrix,
+#: (4, 4) interpolation weights, ``ws`` (35, 3) vectors and 3x3 matrices of the Newton steps
+#: (rows 0-26 :func:`polish`, 27-31 the 1-D searches, 32-34 the state a :func:`polish` ends or
+#: resumes with, :data:`_CK_LEN`), ``ws_a`` (3, 4) the elimination matrix,
 #: ``zc`` (2, :data:`_ZC_SIZE`) the quantities of one zeta (:func:`_zeta_terms`; row 0 at the
 #: current point, row 1 at the zeta of a finite-difference step).
 Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
@@ -58,6 +65,12 @@ Work = namedtuple("Work", ["kbuf", "wbuf", "ws", "ws_a", "zc"])
 #: Length of a :func:`_zeta_terms` row: ``(zeta, h, dh, k, dk, log zeta, g, |g|, sign g)`` and, for
 #: :data:`K_POLY`, seven products of the coefficients with the zeta-only features per component.
 _ZC_SIZE = 9 + 7 * 3
+
+#: Length of a record of a :func:`polish` run (:func:`_save_run`): its start ``(a, b)``, its end
+#: ``(a, b)``, cost, damping, iterations done, last decrease (NaN: it ended as every longer run
+#: would, the cost 0 or no step accepted), residuals (3) and Jacobian (9) at the end; index 20 of a
+#: resume record (:func:`nested`) says whether it is used.
+_CK_LEN = 20
 
 #: Options of :func:`fast_solve` (see ``[fast]`` of ``data/allocation.toml``).
 FastOptions = namedtuple(
@@ -76,16 +89,21 @@ def make_model(v, w, coef, kmode, k_right, k_left, kpoly, grid) -> Model:
     return Model(v, w, np.sqrt(w), coef, int(kmode), k_right, k_left, kpoly, grid)
 
 
+def no_resume() -> np.ndarray:
+    """The ``resume`` argument of :func:`nested` that resumes no run."""
+    return np.zeros((2, _CK_LEN + 1))
+
+
 def make_work() -> Work:
     """Fresh scratch memory for the kernels."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.zeros((35, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
 @numba.njit(cache=True, nogil=True)
 def _new_work():
     """:func:`make_work` inside the kernels (the zeta cache empty: NaN never equals a zeta)."""
-    return Work(np.ones((6, 3)), np.empty((4, 4)), np.empty((32, 3)), np.empty((3, 4)),
+    return Work(np.ones((6, 3)), np.empty((4, 4)), np.zeros((35, 3)), np.empty((3, 4)),
                 np.full((2, _ZC_SIZE), np.nan))  # fmt: skip
 
 
@@ -333,8 +351,13 @@ def _solve_first_two(mat, rhs, out):
     """:func:`_solve_small` with free variables 0 and 1 only (zeta pinned): the same elimination
     with partial pivoting and the same back substitution, without the operations on the pinned
     row and column (they add or subtract zeros), so the same numbers up to the sign of a zero."""
-    a00, a01, a03 = mat[0, 0], mat[0, 1], rhs[0]
-    a10, a11, a13 = mat[1, 0], mat[1, 1], rhs[1]
+    return _solve_two(mat[0, 0], mat[0, 1], mat[1, 0], mat[1, 1], rhs[0], rhs[1], out)
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _solve_two(a00, a01, a10, a11, a03, a13, out):
+    """:func:`_solve_first_two` of the matrix ``((a00, a01), (a10, a11))`` and right-hand side
+    ``(a03, a13)`` given as scalars."""
     if abs(a10) > abs(a00):
         a00, a01, a03, a10, a11, a13 = a10, a11, a13, a00, a01, a03
     if a00 == 0.0:
@@ -437,7 +460,7 @@ def _fin_z_terms(x, left, c, coef, kmode, table, kpoly, grid, kbuf, wbuf, z, t1,
         t2[m] = f * kbuf[row + 1, m] / z
 
 
-@numba.njit(cache=True, nogil=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False, inline="always")
 def _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free, lo, hi,
                      q, r_tmp, j_plus, j_minus, H):  # fmt: skip
     """Add ``sum_m r_m d^2 r_m / dp_i dp_j`` (central differences of the analytic Jacobian, step
@@ -501,7 +524,15 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     residual, where plain Gauss-Newton crawls. Variables at a bound with the gradient pointing
     outwards are held, and so is a variable with ``lo == hi`` (used to pin zeta); steps are
     projected onto the box and accepted only if the cost drops. Returns the final cost; ``p`` is
-    updated in place. Uses rows 0-26 of ``work.ws``.
+    updated in place. Uses rows 0-26 of ``work.ws``; leaves the residuals and the Jacobian at the
+    final ``p`` in rows 0 and 9-11, and its damping, iterations done and last decrease (NaN if it
+    ended by a cost of 0 or no accepted step) in row 32.
+
+    Resumption (``work.ws[33, 0]`` set, by :func:`_load_run`): ``p``'s amplitudes, the residuals,
+    the Jacobian, the cost and row 32 are those a run from the same start with at least this
+    ``rtol`` and at most this ``max_iter`` ended with, and the run continues from there: every
+    iteration of that run is one this run would make (a larger ``rtol`` stops no later), so the
+    result is bitwise that of a run from the start.
     """
     ws = work.ws
     r, rn, r_tmp, q, step, pn, free, g, gn_diag = (ws[0], ws[1], ws[2], ws[3], ws[4], ws[5], ws[6], ws[7],
@@ -512,24 +543,41 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
     k_right, k_left, kpoly = model.k_right, model.k_left, model.kpoly
     kbuf, wbuf, zc = work.kbuf, work.wbuf, work.zc
     _forget_zeta(zc)
-    f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+    state, resume = ws[32], ws[33]
+    k0 = 0
+    last = np.nan
     lm = 1e-6
-    for _ in range(max_iter):
+    if resume[0] != 0.0:
+        resume[0] = 0.0
+        f = resume[1]
+        p[0], p[1] = ws[34, 0], ws[34, 1]
+        lm, k0, last = state[0], int(state[1]), state[2]
+        if last != last or last <= rtol * f:  # where that run stopped, this one stops
+            return f
+    else:
+        f = _residual_z(p, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, r, jac, kbuf, wbuf, zc, 0)
+    done = k0
+    for it in range(k0, max_iter):
         if f == 0.0:
+            last = np.nan
             break
         for i in range(3):
             g[i] = 0.0
             for m in range(3):
                 g[i] += jac[m, i] * r[m]
+        for i in range(3):
+            held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
+            free[i] = 0.0 if held else 1.0
+        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
+        for i in range(3):
             for j in range(3):
+                if pinned and (i == 2) != (j == 2):
+                    continue  # zeta pinned: the 2x2 solve reads no entry of H between zeta and a fin
                 acc = 0.0
                 for m in range(3):
                     acc += jac[m, i] * jac[m, j]
                 H[i, j] = acc
             gn_diag[i] = H[i, i]
-        for i in range(3):
-            held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
-            free[i] = 0.0 if held else 1.0
         # second-order term sum_m r_m d^2 r_m / dp_i dp_j on the free variables
         if kmode == K_UNIT:
             _second_order_unit(p, r, sq_w, coef, free, H)
@@ -537,19 +585,25 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             _second_order_fd(p, r, v, sq_w, coef, kmode, k_right, k_left, kpoly, grid, kbuf, wbuf, zc, free,
                              lo, hi, q, r_tmp, j_plus, j_minus, H)  # fmt: skip
         trace = gn_diag[0] + gn_diag[1] + gn_diag[2]
-        pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
+        # the damping's diagonal scale, the same for every try
+        d0 = gn_diag[0] + 1e-12 * trace
+        d1 = gn_diag[1] + 1e-12 * trace
+        d2 = gn_diag[2] + 1e-12 * trace
+        h00, h01, h10, h11, mg0, mg1 = H[0, 0], H[0, 1], H[1, 0], H[1, 1], -g[0], -g[1]
         accepted = False
         fn = f
         for _try in range(40):
-            for i in range(3):
-                for j in range(3):
-                    M[i, j] = H[i, j]
-                M[i, i] += lm * (gn_diag[i] + 1e-12 * trace) + 1e-300
-            for i in range(3):
-                q[i] = -g[i]
-            if pinned:
-                ok = _solve_first_two(M, q, step)
+            if pinned:  # the 2x2 system in scalars: only its entries of M and -g are read
+                ok = _solve_two(h00 + (lm * d0 + 1e-300), h01, h10, h11 + (lm * d1 + 1e-300), mg0, mg1, step)
             else:
+                for i in range(3):
+                    for j in range(3):
+                        M[i, j] = H[i, j]
+                M[0, 0] += lm * d0 + 1e-300
+                M[1, 1] += lm * d1 + 1e-300
+                M[2, 2] += lm * d2 + 1e-300
+                for i in range(3):
+                    q[i] = -g[i]
                 ok = _solve_small(M, q, free, step, A)
             descent = 0.0
             for i in range(3):
@@ -571,6 +625,7 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
                 break
             lm = max(lm * 10.0, 1e-6)
         if not accepted:
+            last = np.nan
             break
         for i in range(3):
             p[i] = pn[i]
@@ -580,9 +635,42 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         decrease = f - fn
         f = fn
         lm = lm / 10.0
+        done = it + 1
+        last = decrease
         if decrease <= rtol * f:
             break
+    state[0], state[1], state[2] = lm, done, last
     return f
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _save_run(ws, a0, b0, p, f, out):
+    """The record (:data:`_CK_LEN`) of the :func:`polish` run from ``(a0, b0)`` that just ended at
+    ``p`` with cost ``f`` (its state from ``ws``) into ``out``."""
+    out[0], out[1], out[2], out[3], out[4] = a0, b0, p[0], p[1], f
+    out[5], out[6], out[7] = ws[32, 0], ws[32, 1], ws[32, 2]
+    for m in range(3):
+        out[8 + m] = ws[0, m]
+        for j in range(3):
+            out[11 + 3 * m + j] = ws[9 + m, j]
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _load_run(ws, rec):
+    """Make the next :func:`polish` resume the run of the record ``rec`` (:func:`_save_run`)."""
+    ws[33, 0], ws[33, 1] = 1.0, rec[4]
+    ws[34, 0], ws[34, 1] = rec[2], rec[3]
+    ws[32, 0], ws[32, 1], ws[32, 2] = rec[5], rec[6], rec[7]
+    for m in range(3):
+        ws[0, m] = rec[8 + m]
+        for j in range(3):
+            ws[9 + m, j] = rec[11 + 3 * m + j]
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _same_bits(x, y):
+    """Whether two floats are the same number with the same sign (not NaN)."""
+    return x == y and (x != 0.0 or math.copysign(1.0, x) == math.copysign(1.0, y))
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
@@ -882,11 +970,12 @@ def profile(s, best, model, inner_iter, work, q, lo, hi):
 @numba.njit(cache=True, nogil=True, _nrt=False)
 def _profile_slope(s, start, model, inner_iter, work, q, lo, hi):
     """``(phi(s), dphi/ds)``; the slope by the envelope theorem, ``dJ/dzeta * zeta`` at the
-    inner minimiser (left in ``q``), which holds with active amplitude bounds too."""
+    inner minimiser (left in ``q``), which holds with active amplitude bounds too. The residuals
+    and the Jacobian at ``q`` are the ones :func:`polish` leaves in ``work.ws`` (rows 0, 9-11:
+    computed at its final point, the same operations as a fresh :func:`residual` there)."""
     f = profile(s, start, model, inner_iter, work, q, lo, hi)
     r = work.ws[0]
     jac = work.ws[9:12]
-    residual(q, model, r, jac, work)
     g = 0.0
     for m in range(3):
         g += 2.0 * r[m] * jac[m, 2]
@@ -934,21 +1023,28 @@ def _golden(p, s_lo, s_hi, model, inner_iter, s_tol, work):
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False)
-def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work):
+def nested(p, s_lo, s_hi, model, inner_iter, s_tol, work, resume):
     """Minimise the profile ``phi(s)`` (exact 2-D minimisation in ``(a, b)`` at ``zeta = e^s``)
     over ``[s_lo, s_hi]`` by a root search on its slope (Illinois regula falsi, bisection
     safeguard) when the end slopes bracket a minimum, else by golden section; ``p`` becomes the
-    best point seen, returns its cost."""
+    best point seen, returns its cost. Where ``resume[0]`` (``resume[1]``) is marked (index
+    :data:`_CK_LEN`), the profile at ``s_lo`` (``s_hi``) resumes that :func:`polish` run, one from
+    ``p``'s amplitudes at that zeta (:func:`fast_solve`): bitwise the same profile, fewer
+    iterations."""
     ws = work.ws
     q, best, lo, hi = ws[27], ws[28], ws[29], ws[30]
     grid = model.grid
     start = ws[31]  # (a, b) of the warm start
     start[0], start[1] = p[0], p[1]
     f_best = np.inf
+    if resume[0, _CK_LEN] != 0.0:
+        _load_run(ws, resume[0])
     fa, ga = _profile_slope(s_lo, start, model, inner_iter, work, q, lo, hi)
     if fa < f_best:
         f_best = fa
         _copy3(best, q)
+    if resume[1, _CK_LEN] != 0.0:
+        _load_run(ws, resume[1])
     fb, gb = _profile_slope(s_hi, start, model, inner_iter, work, q, lo, hi)
     if fb < f_best:
         f_best = fb
@@ -1011,8 +1107,104 @@ def _argmin(row):
     return k_min
 
 
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _above(e, up):
+    """The side of the sign change of ``e`` (``e >= 0`` for ``up``, else ``e < 0``)."""
+    return (e >= 0.0) == up
+
+
+@numba.njit(cache=True, nogil=True, _nrt=False)
+def _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row, j0):
+    """The best grid pair ``(cost, j, k)`` of zeta node ``i``: the first least cost over the rows
+    ``j`` (right fin) in order, and in row ``j`` its first least (:func:`_argmin` of ``row[k] =
+    sum_m w_m e_m^2``, ``e_m = right[i, j, m] - v_m + left_t[i, m, k]``); a row with a NaN never
+    counts; ``(inf, 0, 0)`` if no row does. ``row`` (n_amp) is scratch.
+
+    Row ``j0`` (the previous node's best row: a low cost early) is visited first, then the others
+    in order, a row replacing the best if lower, or as low with a lower ``j``: the pair the plain
+    scan in order finds. A row that provably cannot replace the best is skipped: each ``row[k]``
+    is at least its yaw term ``w_2 e_2^2`` (the other terms are not negative, and rounding is
+    monotone), and where the left fin's yaw inputs are finite and monotone in ``k`` that term, as
+    rounded, falls and then rises along the row, so its least value is at the sign change of
+    ``e_2`` (found by a pointer that moves with ``j``); and the argmin is taken only of a row with
+    a value that would replace the best. The skipped rows change nothing: the same pair, bitwise.
+    """
+    n_a = right.shape[1]
+    l0 = left_t[i, 0]
+    l1 = left_t[i, 1]
+    l2 = left_t[i, 2]
+    prune = not w0 < 0.0 and not w1 < 0.0 and 0.0 < w2 < np.inf
+    up = prune
+    down = prune
+    for k in range(n_a):
+        if not math.isfinite(l2[k]):
+            up = down = False
+        if k > 0 and not l2[k - 1] <= l2[k]:
+            up = False
+        if k > 0 and not l2[k - 1] >= l2[k]:
+            down = False
+    prune = up or down
+    if not 0 <= j0 < n_a:
+        j0 = 0
+    b = 0  # the row's first k on the far side of e_2's sign change
+    c_best = np.inf
+    j_best = n_a  # none yet: no tie wins against it (a cost as low as inf never replaces)
+    k_best = 0
+    for t in range(n_a + 1):
+        if t == 0:
+            j = j0
+        else:
+            j = t - 1
+            if j == j0:
+                continue
+        r0 = right[i, j, 0] - v0
+        r1 = right[i, j, 1] - v1
+        r2 = right[i, j, 2] - v2
+        tie = j < j_best and c_best < np.inf  # an equal cost replaces the best
+        if prune and math.isfinite(r2):
+            while b > 0 and _above(r2 + l2[b - 1], up):
+                b -= 1
+            while b < n_a and not _above(r2 + l2[b], up):
+                b += 1
+            lb = np.inf
+            if b > 0:
+                e2 = r2 + l2[b - 1]
+                lb = w2 * e2 * e2
+            if b < n_a:
+                e2 = r2 + l2[b]
+                t2 = w2 * e2 * e2
+                if t2 < lb:
+                    lb = t2
+            if lb > c_best or (lb >= c_best and not tie):
+                continue
+        lower = False
+        for k in range(n_a):  # branch-free, vectorisable
+            e0 = r0 + l0[k]
+            e1 = r1 + l1[k]
+            e2 = r2 + l2[k]
+            x = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
+            row[k] = x
+            lower |= (x < c_best) | (tie & (x == c_best))
+        if not lower:  # no value that would replace the best (NaN would not): skip the argmin
+            continue
+        k_min = _argmin(row)
+        x = row[k_min]
+        if x < c_best or (tie and x == c_best):
+            c_best, j_best, k_best = x, j, k_min
+    if j_best == n_a:
+        j_best = 0
+    return c_best, j_best, k_best
+
+
 @numba.njit(cache=True, nogil=True)
 def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward):
+    """:func:`_zeta_profile` (see there), the records of its runs discarded."""
+    runs = np.full((2, tables.right.shape[0], _CK_LEN), np.nan)
+    _zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward, runs)
+
+
+@numba.njit(cache=True, nogil=True)
+def _zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backward, runs):
     """Profile ``phi_i = min over (a, b) of (39)`` at every zeta node ``i``.
 
     The 3-D grid (two per-fin tables sharing zeta) gives, for each zeta node, its best
@@ -1020,7 +1212,9 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
     damped Newton in ``(a, b) = (gamma_AR^2, gamma_AL^2)`` finds the minimum. Fills ``phi``,
     ``pa``, ``pb`` and ``grid_best = (i, j, k, cost)`` of the best grid node. With
     ``backward`` a second, backward continuation pass follows (a basin found at a high zeta
-    may extend to lower ones).
+    may extend to lower ones). The records (:func:`_save_run`) of the continued runs go to
+    ``runs[0, i]`` (forward, from node ``i - 1``'s solution) and ``runs[1, i]`` (backward, from
+    node ``i + 1``'s); the other rows are left as they are.
     """
     right, left, a_nodes, s_nodes = tables.right, tables.left, tables.a_nodes, tables.s_nodes
     grid = model.grid
@@ -1033,25 +1227,9 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
     q, lo2, hi2 = ws[27], ws[29], ws[30]
     grid_best[3] = np.inf
     row = np.empty(n_a)
+    j_best = 0
     for i in range(n_z):
-        c_best = np.inf
-        j_best = 0
-        k_best = 0
-        l0 = left_t[i, 0]
-        l1 = left_t[i, 1]
-        l2 = left_t[i, 2]
-        for j in range(n_a):
-            r0 = right[i, j, 0] - v0
-            r1 = right[i, j, 1] - v1
-            r2 = right[i, j, 2] - v2
-            for k in range(n_a):  # branch-free, vectorisable
-                e0 = r0 + l0[k]
-                e1 = r1 + l1[k]
-                e2 = r2 + l2[k]
-                row[k] = w0 * e0 * e0 + w1 * e1 * e1 + w2 * e2 * e2
-            k_min = _argmin(row)
-            if row[k_min] < c_best:
-                c_best, j_best, k_best = row[k_min], j, k_min
+        c_best, j_best, k_best = _grid_scan(right, left_t, i, v0, v1, v2, w0, w1, w2, row, j_best)
         if c_best < grid_best[3]:
             grid_best[0], grid_best[1], grid_best[2], grid_best[3] = i, j_best, k_best, c_best
         z = min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
@@ -1066,6 +1244,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
         if i > 0:
             q[0], q[1], q[2] = pa[i - 1], pb[i - 1], z
             f = polish(q, lo2, hi2, model, inner_iter, work, 1e-8)
+            _save_run(ws, pa[i - 1], pb[i - 1], q, f, runs[0, i])
             phi[i], pa[i], pb[i] = f, q[0], q[1]
         if fresh:
             q[0], q[1], q[2] = a_nodes[j_best], a_nodes[k_best], z
@@ -1080,6 +1259,7 @@ def zeta_profile(model, tables, inner_iter, work, phi, pa, pb, grid_best, backwa
         hi2[0], hi2[1], hi2[2] = grid[4], grid[4], z
         q[0], q[1], q[2] = pa[i + 1], pb[i + 1], z
         f = polish(q, lo2, hi2, model, inner_iter, work, 1e-8)
+        _save_run(ws, pa[i + 1], pb[i + 1], q, f, runs[1, i])
         if f < phi[i]:
             phi[i], pa[i], pb[i] = f, q[0], q[1]
 
@@ -1096,7 +1276,8 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     n_z = tables.right.shape[0]
     work = _new_work()
     grid_best = np.empty(4)
-    zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT)
+    runs = np.full((2, n_z, _CK_LEN), np.nan)
+    _zeta_profile(model, tables, opts.profile_iter, work, phi, pa, pb, grid_best, model.kmode != K_UNIT, runs)
     # the n_polish lowest local minima of the profile (a plateau counts once)
     best_c = np.full(n_polish, np.inf)
     best_i = np.zeros(n_polish, dtype=np.int64)
@@ -1142,12 +1323,24 @@ def fast_solve(model, tables, opts, phi, pa, pb, cands):
     s_tol = opts.zeta_tol * (s_nodes[n_z - 1] - s_nodes[0])
     for c in range(cands.shape[0]):
         cands[c, 3] = np.inf
+    # the profile's runs the 1-D search would repeat: at node i - 1 from node i's solution (the
+    # backward pass's), at node i + 1 from it (the forward pass's, if the backward one kept it);
+    # they stopped no later (rtol 1e-8 >= 1e-15, profile_iter iterations <= inner_iter)
+    resume = np.zeros((2, _CK_LEN + 1))
     for c in range(n_cand):
         i = cand[c]
         p[0], p[1], p[2] = pa[i], pb[i], min(max(math.exp(s_nodes[i]), grid[5]), grid[6])
         s_lo = s_nodes[max(i - 1, 0)]
         s_hi = s_nodes[min(i + 1, n_z - 1)]
-        nested(p, s_lo, s_hi, model, opts.inner_iter, s_tol, work)
+        for e in range(2):
+            node, row = (i - 1, 1) if e == 0 else (i + 1, 0)
+            resume[e, _CK_LEN] = 0.0
+            if opts.profile_iter >= 1 and 0 <= node < n_z:
+                rec = runs[row, node]
+                if _same_bits(rec[0], pa[i]) and _same_bits(rec[1], pb[i]) and rec[6] <= opts.inner_iter:
+                    resume[e, :_CK_LEN] = rec
+                    resume[e, _CK_LEN] = 1.0
+        nested(p, s_lo, s_hi, model, opts.inner_iter, s_tol, work, resume)
         f = polish(p, lo, hi, model, opts.max_iter, work, 1e-15)
         cands[c, 0], cands[c, 1], cands[c, 2], cands[c, 3] = p[0], p[1], p[2], f
         if f < f_best:
