@@ -6,12 +6,14 @@ Every round times the same specs (half backstepping, half PID, distinct seeds, t
 reference cut at ``--duration`` s) three ways, one after the other:
 
 * **serial**: :func:`fishlab.sweep.run_sweep` with ``scheduler="serial"`` in this process;
-* **plain processes**: the specs split in ``--workers`` interleaved halves, each run serially by
-  its own plain Python process, all started at once (each warmed up first). No dask: this is what
-  the machine's cores deliver to independent trials, the ceiling of any scheduler;
+* **plain processes**: the specs split in ``--workers`` parts of the same mix (every n-th pair of
+  a backstepping and a PID trial), each run serially by its own plain Python process, all
+  started at once (each warmed up first). No dask, a static split: what the machine's cores
+  deliver to independent trials without a scheduler;
 * **dask**: ``run_sweep`` on :func:`fishlab.sweep.local_cluster` (the cluster
-  ``run_sweep(scheduler=None)`` starts), started once and warmed up (imports, numba caches)
-  before the first round.
+  ``run_sweep(scheduler=None)`` starts), started and warmed up (imports, numba caches) before the
+  clock starts and closed after the round: the serial and plain runs have no cluster beside them
+  (an idle cluster's event loops in this process slowed the serial run by ~15 %).
 
 No cache in any of them. Printed per round: trials per second and the speed-ups over serial,
 and the dask run's share of the plain processes' throughput; then the medians over the rounds.
@@ -45,6 +47,9 @@ import time  # noqa: E402
 from fishlab.sweep import TrialSpec, local_cluster, run_sweep  # noqa: E402
 
 TARGET_SPEEDUP = 1.7
+#: The environment the plain processes get: this one as it started (a dask nanny sets
+#: ``MALLOC_TRIM_THRESHOLD_`` and others in its own process, here, for the workers it spawns).
+_ENV0 = dict(os.environ)
 
 #: A plain process of the "plain processes" run: warms up, says "ready", waits for "go", runs its
 #: specs serially (JSON list on the first stdin line) and prints its wall time.
@@ -89,10 +94,13 @@ def _timed(specs, scheduler) -> tuple[float, float]:
 def _plain_processes(specs, n: int) -> float:
     """Wall time of ``n`` plain processes running interleaved parts of ``specs`` at once."""
     procs = [subprocess.Popen([sys.executable, "-c", _CHILD], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True) for _ in range(n)]  # fmt: skip
+                              text=True, env=_ENV0) for _ in range(n)]  # fmt: skip
     try:
         for k, proc in enumerate(procs):
-            proc.stdin.write(json.dumps([s.to_dict() for s in specs[k::n]]) + "\n")
+            # the specs alternate between the two controllers: every n-th pair, so that each
+            # process gets the same mix (a backstepping trial costs ~3 PID trials)
+            mine = [s.to_dict() for j, s in enumerate(specs) if (j // 2) % n == k]
+            proc.stdin.write(json.dumps(mine) + "\n")
             proc.stdin.flush()
         for proc in procs:
             if proc.stdout.readline().strip() != "ready":
@@ -132,28 +140,30 @@ def main() -> None:
           f"{'of plain':>10}{'in task: serial':>17}{'on a worker':>13}{'target':>8}")  # fmt: skip
     _warm()
     results = []
-    with local_cluster(n, host="127.0.0.1") as cluster, Client(cluster) as client:
-        client.run(_warm)  # every worker: imports and numba caches loaded before the clock starts
-        for k in range(args.rounds):
-            serial, serial_in = _timed(specs, "serial")
-            plain = _plain_processes(specs, n)
+    for k in range(args.rounds):
+        # serial and plain processes with no cluster alive (its idle event loops would slow them)
+        serial, serial_in = _timed(specs, "serial")
+        plain = _plain_processes(specs, n)
+        with local_cluster(n, host="127.0.0.1") as cluster, Client(cluster) as client:
+            client.run(_warm)  # every worker: imports and numba caches loaded before the clock starts
             dask_t, dask_in = _timed(specs, client)
-            results.append((serial, plain, dask_t))
-            speedup = serial / dask_t
-            flag = "ok" if speedup >= TARGET_SPEEDUP else "BELOW"
-            m = args.trials
-            print(f"{k + 1:<7}{m / serial:>8.2f}{m / plain:>10.2f}{serial / plain:>9.2f}x{m / dask_t:>10.2f}"
-                  f"{speedup:>9.2f}x{plain / dask_t:>10.0%}{serial_in / m:>15.3f} s{dask_in / m:>11.3f} s"
-                  f"{TARGET_SPEEDUP:>7.1f}  {flag}", flush=True)  # fmt: skip
-        med = [statistics.median(r[i] for r in results) for i in range(3)]
+            if k == args.rounds - 1:
+                parallel_tiny, _ = _timed(tiny, client)
+                start = time.perf_counter()  # dask's own floor: as many no-op tasks, results gathered
+                client.gather(client.map(_noop, range(args.tiny), pure=False))
+                noop = (time.perf_counter() - start) / args.tiny
+        results.append((serial, plain, dask_t))
+        speedup = serial / dask_t
+        flag = "ok" if speedup >= TARGET_SPEEDUP else "BELOW"
         m = args.trials
-        print(f"{'median':<7}{m / med[0]:>8.2f}{m / med[1]:>10.2f}{med[0] / med[1]:>9.2f}x{m / med[2]:>10.2f}"
-              f"{med[0] / med[2]:>9.2f}x{med[1] / med[2]:>10.0%}")  # fmt: skip
-        serial_tiny, _ = _timed(tiny, "serial")
-        parallel_tiny, _ = _timed(tiny, client)
-        start = time.perf_counter()  # dask's own floor: as many no-op tasks, results gathered
-        client.gather(client.map(_noop, range(args.tiny), pure=False))
-        noop = (time.perf_counter() - start) / args.tiny
+        print(f"{k + 1:<7}{m / serial:>8.2f}{m / plain:>10.2f}{serial / plain:>9.2f}x{m / dask_t:>10.2f}"
+              f"{speedup:>9.2f}x{plain / dask_t:>10.0%}{serial_in / m:>15.3f} s{dask_in / m:>11.3f} s"
+              f"{TARGET_SPEEDUP:>7.1f}  {flag}", flush=True)  # fmt: skip
+    med = [statistics.median(r[i] for r in results) for i in range(3)]
+    m = args.trials
+    print(f"{'median':<7}{m / med[0]:>8.2f}{m / med[1]:>10.2f}{med[0] / med[1]:>9.2f}x{m / med[2]:>10.2f}"
+          f"{med[0] / med[2]:>9.2f}x{med[1] / med[2]:>10.0%}")  # fmt: skip
+    serial_tiny, _ = _timed(tiny, "serial")
     overhead = (n * parallel_tiny - serial_tiny) / args.tiny
     print(f"per-task overhead of the cluster ({args.tiny} x 1 s trials): {1e3 * overhead:.1f} ms "
           f"(a 1 s trial alone: {1e3 * serial_tiny / args.tiny:.1f} ms; a no-op dask task: "
