@@ -13,7 +13,7 @@ reference cut at ``--duration`` s) three ways, one after the other:
 * **dask**: ``run_sweep`` on :func:`fishlab.sweep.local_cluster` (the cluster
   ``run_sweep(scheduler=None)`` starts), started and warmed up (imports, numba caches) before the
   clock starts and closed after the round: the serial and plain runs have no cluster beside them
-  (an idle cluster's event loops in this process slowed the serial run by ~15 %).
+  (an idle cluster's event loops in this process slowed the serial run by 20-35 %).
 
 No cache in any of them. Printed per round: trials per second and the speed-ups over serial,
 and the dask run's share of the plain processes' throughput; then the medians over the rounds.
