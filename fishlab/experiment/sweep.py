@@ -116,6 +116,7 @@ __all__ = [
     "code_hash",
     "default_cache_dir",
     "local_cluster",
+    "LOCAL_CLUSTER_CONFIG",
 ]
 
 #: Reference names a spec accepts (functions of :mod:`fishlab.reference`, defaults from
@@ -600,14 +601,30 @@ def _dashboard_address() -> str:
     return ":8787"
 
 
+#: The dask settings of :func:`local_cluster`. No task queuing on the scheduler (each worker holds
+#: its next trials, so no round trip to the scheduler between two trials; trials are independent
+#: and small in memory, the case queuing is not for), and fewer periodic callbacks: a trial runs
+#: in a thread of its worker, beside the worker's event loop, and every wake-up of that loop (or
+#: of the statistical profiler's thread) takes the GIL from the trial. With dask's defaults an
+#: idle worker used 3.3-3.6 % of a core and a trial beside an idle cluster took 0.185 s against
+#: 0.169 s without one; with these 0.4 % and 0.166 s (2-core machine, 120 s trials). What they
+#: cost: the dashboard's Profile page stays empty, its system plots update every 5 s, the "event
+#: loop unresponsive" check runs every 1 s, and a worker checks its memory limit every 1 s.
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-saturation": math.inf,
+    "distributed.worker.profile.enabled": False,  # a 10 ms stack sampler per worker
+    "distributed.admin.tick.interval": "1s",  # default 20 ms
+    "distributed.admin.system-monitor.interval": "5s",  # default 500 ms
+    "distributed.worker.memory.monitor-interval": "1s",  # default 100 ms
+}
+
+
 def local_cluster(n_workers: int | None = None, **kwargs):
     """The :class:`distributed.LocalCluster` of ``run_sweep(scheduler=None)``: ``n_workers``
     single-threaded worker processes (default one per core), the dashboard on port 8787 when it
-    is free (else any free port), and no task queuing on the scheduler
-    (``distributed.scheduler.worker-saturation = inf``: each worker holds its next trials, so no
-    round trip to the scheduler between two trials; trials are independent and small in memory,
-    the case queuing is not for). ``kwargs`` go to ``LocalCluster``. Close it when done (a
-    context manager)."""
+    is free (else any free port), and the settings of :data:`LOCAL_CLUSTER_CONFIG` (no task
+    queuing, fewer periodic callbacks on the workers). ``kwargs`` go to ``LocalCluster``. Close
+    it when done (a context manager)."""
     import dask
     import distributed
 
@@ -615,7 +632,7 @@ def local_cluster(n_workers: int | None = None, **kwargs):
         n_workers = os.cpu_count() or 1
     options = {"n_workers": n_workers, "threads_per_worker": 1, "processes": True,
                "dashboard_address": _dashboard_address()}  # fmt: skip
-    with dask.config.set({"distributed.scheduler.worker-saturation": math.inf}):
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
         try:
             return distributed.LocalCluster(**(options | kwargs))
         except RuntimeError as exc:
