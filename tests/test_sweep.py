@@ -171,6 +171,23 @@ def test_local_default_cluster(tmp_path):
     assert run_sweep(specs, cache=tmp_path, progress=False).executed == 0  # no cluster needed now
 
 
+def _worker_settings():
+    import dask
+
+    return {key: dask.config.get(key) for key in sweep_module.LOCAL_CLUSTER_CONFIG}
+
+
+def test_local_cluster_quiets_its_workers_and_leaves_the_config_alone():
+    import dask
+    from distributed import Client
+
+    before = {key: dask.config.get(key) for key in sweep_module.LOCAL_CLUSTER_CONFIG}
+    with sweep_module.local_cluster(1, host="127.0.0.1", dashboard_address=":0") as cl, Client(cl) as client:
+        (settings,) = client.run(_worker_settings).values()
+        assert settings == sweep_module.LOCAL_CLUSTER_CONFIG
+    assert {key: dask.config.get(key) for key in sweep_module.LOCAL_CLUSTER_CONFIG} == before
+
+
 def test_default_cache_folder_and_name(monkeypatch, tmp_path):
     monkeypatch.setenv("FISHLAB_RESULTS", str(tmp_path))
     specs = [TrialSpec("pid", 0, duration=2.0)]
