@@ -7,8 +7,10 @@ and ``results/summary.md``: Table I with the derived model constants
 ``results/tables/`` (in file-name order).
 
 Progress: one bar per notebook over its code cells, with the running cell and its elapsed time.
-A stall watchdog fails a notebook, naming the cell, when its kernel neither outputs nor uses CPU
-for ``stall_timeout`` s (default 600 s). Kernels run on IPC transport (local Unix sockets), so
+A stall watchdog stops a notebook, naming the cell, when its kernel neither outputs nor uses CPU
+for ``stall_timeout`` s (default 600 s); the notebook then runs once more with a fresh kernel (a
+kernel and its client both waiting on a lost message was seen with ipykernel 7), and a second
+stall fails the run. Kernels run on IPC transport (local Unix sockets), so
 ipykernel has no unencrypted TCP channel to warn about.
 """
 
@@ -174,9 +176,10 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     Shows one progress bar per notebook over its code cells (with the running cell and its
     elapsed time as a heartbeat). ``timeout`` (s) bounds each cell; ``stall_timeout`` (s, default
     :data:`STALL_TIMEOUT`) bounds how long the kernel may go without output and without using
-    CPU (:class:`StallWatchdog`). Returns the path of ``summary.md``. Raises ``RuntimeError``
-    naming the notebook and cell that failed or stalled; the partially executed notebook is
-    still written for inspection.
+    CPU (:class:`StallWatchdog`); a notebook that stalls, or whose kernel dies, runs once more
+    from the start with a fresh kernel. Returns the path of ``summary.md``. Raises
+    ``RuntimeError`` naming the notebook and cell that failed, or stalled twice; the partially
+    executed notebook is still written for inspection.
     """
     import tempfile
 
@@ -229,12 +232,16 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
                 except (CellExecutionError, DeadKernelError) as exc:
                     if watchdog.stalled is not None:
                         index, quiet = watchdog.stalled
+                        what = (f"stalled in cell {_number(code_cells, index)} (notebook cell index "
+                                f"{index}): no output and no kernel CPU use for {quiet:.0f} s (stall "
+                                f"timeout {stall:g} s)")  # fmt: skip
+                        if attempt == 1:
+                            # seen with ipykernel 7: kernel and client both idle, a message lost between
+                            # them; the notebook runs again from the start with a fresh kernel
+                            bar.write(f"{path.name}: {what}; running it again with a fresh kernel")
+                            continue
                         nbformat.write(nb, results / "notebooks" / path.name)
-                        raise RuntimeError(
-                            f"{path.name}: stalled in cell {_number(code_cells, index)} (notebook cell "
-                            f"index {index}): no output and no kernel CPU use for {quiet:.0f} s "
-                            f"(stall timeout {stall:g} s)"
-                        ) from None
+                        raise RuntimeError(f"{path.name}: {what}, on both attempts") from None
                     if isinstance(exc, CellExecutionError):
                         nbformat.write(nb, results / "notebooks" / path.name)
                         raise RuntimeError(f"{path.name} failed:\n{exc}") from None

@@ -46,14 +46,32 @@ def test_a_silent_idle_cell_fails_with_its_number_and_a_busy_one_does_not(tmp_pa
     for name in ("FISHLAB_RESULTS", "FISHLAB_HEADLESS"):  # reproduce sets them: restore after the test
         monkeypatch.setenv(name, os.environ.get(name, ""))
     start = time.monotonic()
-    stalled = r"99_stall.ipynb: stalled in cell 3 .*no output and no kernel CPU"
+    stalled = r"99_stall.ipynb: stalled in cell 3 .*no output and no kernel CPU.*on both attempts"
     with pytest.raises(RuntimeError, match=stalled):
         rp.reproduce(tmp_path / "results", stall_timeout=3.0)
-    assert time.monotonic() - start < 60
+    assert time.monotonic() - start < 90  # two attempts
     assert (tmp_path / "results" / "notebooks" / "99_stall.ipynb").exists()  # kept for inspection
     err = capfd.readouterr().err
     assert "TCP" not in err  # the kernel runs on IPC transport: no unencrypted-TCP warnings
     assert "99_stall.ipynb" in err and "cell" in err  # the per-notebook progress bar
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="the stall watchdog reads /proc")
+def test_a_notebook_that_stalls_once_runs_again_with_a_fresh_kernel(tmp_path, monkeypatch, capfd):
+    marker = tmp_path / "stalled-once"
+    once = (f"import os, time\nif not os.path.exists({str(marker)!r}):\n"
+            f"    open({str(marker)!r}, 'w').close()\n    time.sleep(120)")  # fmt: skip
+    path = _notebook(tmp_path, "98_once.ipynb", ["x = 1", once, "y = 2"])
+    monkeypatch.setattr(rp, "notebooks", lambda: [path])
+    monkeypatch.setattr(rp, "NOTEBOOK_DIR", tmp_path)
+    for name in ("FISHLAB_RESULTS", "FISHLAB_HEADLESS"):
+        monkeypatch.setenv(name, os.environ.get(name, ""))
+    summary = rp.reproduce(tmp_path / "results", stall_timeout=3.0)
+    assert summary.is_file() and marker.exists()
+    done = nbformat.read(tmp_path / "results" / "notebooks" / "98_once.ipynb", as_version=4)
+    assert [c.get("execution_count") for c in done.cells if c.cell_type == "code"] == [1, 2, 3]
+    said = capfd.readouterr()
+    assert "stalled in cell 2" in said.out + said.err and "running it again with a fresh kernel" in said.out
 
 
 def test_stall_timeout_must_be_positive(tmp_path):
