@@ -561,22 +561,13 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
         if f == 0.0:
             last = np.nan
             break
-        for i in range(3):
-            g[i] = 0.0
-            for m in range(3):
-                g[i] += jac[m, i] * r[m]
+        _half_gradient(jac, r, g)
         for i in range(3):
             held = hi[i] <= lo[i] or (p[i] <= lo[i] and g[i] > 0.0) or (p[i] >= hi[i] and g[i] < 0.0)
             free[i] = 0.0 if held else 1.0
         pinned = free[0] != 0.0 and free[1] != 0.0 and free[2] == 0.0
+        _half_gauss_newton(jac, H, pinned)  # zeta pinned: the 2x2 solve reads no zeta-fin entry
         for i in range(3):
-            for j in range(3):
-                if pinned and (i == 2) != (j == 2):
-                    continue  # zeta pinned: the 2x2 solve reads no entry of H between zeta and a fin
-                acc = 0.0
-                for m in range(3):
-                    acc += jac[m, i] * jac[m, j]
-                H[i, j] = acc
             gn_diag[i] = H[i, i]
         # second-order term sum_m r_m d^2 r_m / dp_i dp_j on the free variables
         if kmode == K_UNIT:
@@ -641,6 +632,29 @@ def polish(p, lo, hi, model, max_iter, work, rtol):
             break
     state[0], state[1], state[2] = lm, done, last
     return f
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _half_gradient(jac, r, g):
+    """``g = J^T r``, half the gradient of (39) (:func:`polish`, :func:`kkt_refine`)."""
+    for i in range(3):
+        g[i] = 0.0
+        for m in range(3):
+            g[i] += jac[m, i] * r[m]
+
+
+@numba.njit(cache=True, _nrt=False, inline="always")
+def _half_gauss_newton(jac, H, pinned):
+    """``H = J^T J``, half the Gauss-Newton Hessian of (39); with ``pinned`` the entries between
+    zeta and a fin are left as they are (a pinned-zeta step never reads them)."""
+    for i in range(3):
+        for j in range(3):
+            if pinned and (i == 2) != (j == 2):
+                continue
+            acc = 0.0
+            for m in range(3):
+                acc += jac[m, i] * jac[m, j]
+            H[i, j] = acc
 
 
 @numba.njit(cache=True, _nrt=False, inline="always")
@@ -777,15 +791,9 @@ def kkt_refine(p, lo, hi, model, j_tol, max_iter, work):
         s = p[0] + p[1]
         if s <= 0.0:
             break
-        for i in range(3):  # half gradient and half Hessian, as in polish
-            g[i] = 0.0
-            for m in range(3):
-                g[i] += jac[m, i] * r[m]
-            for j in range(3):
-                acc = 0.0
-                for m in range(3):
-                    acc += jac[m, i] * jac[m, j]
-                H[i, j] = acc
+        _half_gradient(jac, r, g)  # as in polish
+        _half_gauss_newton(jac, H, False)
+        for i in range(3):
             free[i] = 1.0 if hi[i] > lo[i] else 0.0
         # held a priori: an amplitude at 0 (it could only grow), zeta at a bound where the cost
         # rises inwards (as in polish)
