@@ -124,21 +124,9 @@ def averaged_fin_forces_array(gamma0, gammaA, period, zeta, robot: RobotParams, 
         Accelerations: ``f_hxR / m1`` in m/s^2, ``f_hyR / m2`` in m/s^2, ``tau_hR / J3`` in rad/s^2.
     """
     g0, gA, Tp, z = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (gamma0, gammaA, period, zeta)))
-    if not (
-        np.all(np.isfinite(g0))
-        and np.all(np.isfinite(gA))
-        and np.all(np.isfinite(Tp))
-        and np.all(np.isfinite(z))
-    ):
-        raise ValueError("averaged_fin_forces: fin parameters must be finite (got NaN or inf)")
-    if np.any(Tp <= 0):
-        raise ValueError("averaged_fin_forces: period must be > 0 s")
-    if np.any(z <= 0):
-        raise ValueError("averaged_fin_forces: zeta must be in (0, inf)")
-    rho, lam, Dp, Sp, Cp, mp = (
-        robot.water_density, robot.normal_force_coef, robot.fin_chord,
-        robot.fin_span, robot.fin_offset, robot.fin_effective_mass,
-    )  # fmt: skip
+    finite = all(bool(np.all(np.isfinite(x))) for x in (g0, gA, Tp, z))
+    _check_fin_parameters(finite, bool(np.all(Tp > 0)), bool(np.all(z > 0)))
+    rho, lam, Dp, Sp, Cp, mp = _fin_constants(robot)
     pi2 = math.pi**2
     if exact:
         # (1/6) rho lam Dp Sp^3 <gdot|gdot| (sin g, cos g)> with <.> the exact cycle average:
@@ -166,6 +154,22 @@ def averaged_fin_forces_array(gamma0, gammaA, period, zeta, robot: RobotParams, 
     return force_x / robot.m1, force_y / robot.m2, Cp * force_x / robot.J3
 
 
+def _check_fin_parameters(finite: bool, period_positive: bool, zeta_positive: bool) -> None:
+    """The checks of eq. (11)-(13)'s inputs, one message each (array and float forms alike)."""
+    if not finite:
+        raise ValueError("averaged_fin_forces: fin parameters must be finite (got NaN or inf)")
+    if not period_positive:
+        raise ValueError("averaged_fin_forces: period must be > 0 s")
+    if not zeta_positive:
+        raise ValueError("averaged_fin_forces: zeta must be in (0, inf)")
+
+
+def _fin_constants(robot: RobotParams) -> tuple[float, float, float, float, float, float]:
+    """``(rho, lambda, D_p, S_p, C_p, m_p)`` of eq. (11)-(13)."""
+    return (robot.water_density, robot.normal_force_coef, robot.fin_chord, robot.fin_span, robot.fin_offset,
+            robot.fin_effective_mass)  # fmt: skip
+
+
 def averaged_fin_forces_floats(gamma0: float, amplitudes, period: float, zeta: float,
                                robot: RobotParams) -> list[tuple[float, float, float]]:  # fmt: skip
     """:func:`averaged_fin_forces_array` (printed eq. 11-13) for a few right-fin amplitudes at one
@@ -179,16 +183,8 @@ def averaged_fin_forces_floats(gamma0: float, amplitudes, period: float, zeta: f
     """
     g0, Tp, z = float(gamma0), float(period), float(zeta)
     amps = [float(a) for a in amplitudes]
-    if not all(math.isfinite(x) for x in (g0, Tp, z, *amps)):
-        raise ValueError("averaged_fin_forces: fin parameters must be finite (got NaN or inf)")
-    if Tp <= 0:
-        raise ValueError("averaged_fin_forces: period must be > 0 s")
-    if z <= 0:
-        raise ValueError("averaged_fin_forces: zeta must be in (0, inf)")
-    rho, lam, Dp, Sp, Cp, mp = (
-        robot.water_density, robot.normal_force_coef, robot.fin_chord,
-        robot.fin_span, robot.fin_offset, robot.fin_effective_mass,
-    )  # fmt: skip
+    _check_fin_parameters(all(math.isfinite(x) for x in (g0, Tp, z, *amps)), Tp > 0, z > 0)
+    rho, lam, Dp, Sp, Cp, mp = _fin_constants(robot)
     pi2 = math.pi**2
     g0_2 = g0 * g0
     g0_3 = float(np.asarray(g0) ** 3)
