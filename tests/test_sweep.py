@@ -178,14 +178,13 @@ def _worker_settings():
 
 
 def test_local_cluster_quiets_its_workers_and_leaves_the_config_alone():
-    import dask
     from distributed import Client
 
-    before = {key: dask.config.get(key) for key in sweep_module.LOCAL_CLUSTER_CONFIG}
+    before = _worker_settings()  # here, in this process
     with sweep_module.local_cluster(1, host="127.0.0.1", dashboard_address=":0") as cl, Client(cl) as client:
         (settings,) = client.run(_worker_settings).values()
         assert settings == sweep_module.LOCAL_CLUSTER_CONFIG
-    assert {key: dask.config.get(key) for key in sweep_module.LOCAL_CLUSTER_CONFIG} == before
+    assert _worker_settings() == before
 
 
 def test_default_cache_folder_and_name(monkeypatch, tmp_path):
