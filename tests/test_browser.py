@@ -67,6 +67,9 @@ def lab(tmp_path):
     cmd = [sys.executable, "-m", "jupyterlab", "--no-browser", "--ip=127.0.0.1", f"--port={port}",
            f"--IdentityProvider.token={token}", f"--ServerApp.root_dir={root}",
            "--LabApp.extension_manager=readonly", "--LabApp.news_url=",
+           # window.jupyterapp: the test runs JupyterLab's own commands by their ids, which stay
+           # stable across releases (menu labels and accessible names do not)
+           "--LabApp.expose_app_in_browser=True",
            "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"]  # fmt: skip
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         cmd.append("--allow-root")  # containers and CI run as root
@@ -107,9 +110,12 @@ def test_notebook_01_explorer_responds_to_a_slider(lab, tmp_path):
             # the kernel is up and idle (the status bar reads "Python 3 (ipykernel) | Idle")
             page.wait_for_function("document.querySelector('#jp-main-statusbar')?.innerText.includes('Idle')",
                                    timeout=120_000)  # fmt: skip
-            # Run > Run All Cells, as a user would
-            page.get_by_role("menuitem", name="Run", exact=True).click()
-            page.get_by_role("menuitem", name="Run All Cells", exact=True).click()
+            # Run All Cells by JupyterLab's command id (what Run > Run All Cells executes): menu
+            # labels and accessible names change between minor releases, command ids do not
+            page.wait_for_function(
+                "window.jupyterapp && window.jupyterapp.commands.hasCommand('notebook:run-all-cells')"
+                " && window.jupyterapp.commands.isEnabled('notebook:run-all-cells')", timeout=120_000)
+            page.evaluate("window.jupyterapp.commands.execute('notebook:run-all-cells')")
             slider = page.locator(".widget-slider").filter(has_text="fin bias (deg)").first
             slider.wait_for(timeout=180_000)
             box = page.locator(".widget-vbox").filter(has=slider).first
@@ -118,17 +124,25 @@ def test_notebook_01_explorer_responds_to_a_slider(lab, tmp_path):
             before = image.get_attribute("src")
             assert before and before.startswith("data:image/png")
             readout = slider.locator(".widget-readout")
-            readout.click()
-            page.keyboard.press("Control+A")
-            page.keyboard.type("60")
-            page.keyboard.press("Enter")
+            value_before = readout.inner_text().strip()
+            # drag the slider's handle with the mouse, as a user would: to 80 % of the track
+            handle = slider.locator(".noUi-handle").first
+            track = slider.locator(".noUi-target").first
+            handle.scroll_into_view_if_needed()
+            hbox, tbox = handle.bounding_box(), track.bounding_box()
+            assert hbox and tbox, "the slider's handle or track is not rendered"
+            page.mouse.move(hbox["x"] + hbox["width"] / 2, hbox["y"] + hbox["height"] / 2)
+            page.mouse.down()
+            page.mouse.move(tbox["x"] + 0.8 * tbox["width"], hbox["y"] + hbox["height"] / 2, steps=12)
+            page.mouse.up()
             page.wait_for_function(
                 "([el, old]) => el.isConnected ? el.getAttribute('src') !== old : true",
                 arg=[image.element_handle(), before], timeout=60_000,
             )
             after = box.locator(".widget-output img").first.get_attribute("src")
             assert after and after.startswith("data:image/png") and after != before
-            assert readout.inner_text().strip().startswith("60")
+            value_after = readout.inner_text().strip()
+            assert value_after != value_before, (value_before, value_after)
             page.screenshot(path=str(tmp_path / "after.png"))
         except Exception:
             page.screenshot(path=str(tmp_path / "failure.png"))

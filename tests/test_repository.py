@@ -1,5 +1,6 @@
 """Repository hygiene: dependency lists agree, notebooks are stripped, ruff is clean."""
 
+import re
 import shutil
 import subprocess
 import tomllib
@@ -33,6 +34,19 @@ def _environment_requirements() -> set[str]:
 
 def test_environment_yml_matches_pyproject():
     assert _environment_requirements() == _pyproject_requirements()
+
+
+# The packages whose releases have broken, or can break, the README's two commands: each is bounded
+# above (at its next major release, or next minor for 0.x), so a fresh clone installs what was tested.
+BOUNDED = ("jupyterlab", "ipywidgets", "ipykernel", "playwright", "nbval", "numba", "dask", "distributed",
+           "nbclient", "nbformat", "pytest", "numpy", "ruff")  # fmt: skip
+
+
+def test_fragile_dependencies_have_an_upper_bound():
+    by_name = {re.match(r"[A-Za-z0-9_.-]+", req).group(0).lower(): req for req in _pyproject_requirements()}
+    for name in BOUNDED:
+        assert name in by_name, f"pyproject.toml: {name} is not a dependency any more; update BOUNDED"
+        assert re.search(r"<[0-9]", by_name[name]), f"pyproject.toml: {by_name[name]!r} has no upper bound"
 
 
 def test_wheel_package_list_covers_every_folder():
