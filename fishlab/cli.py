@@ -443,6 +443,11 @@ def _sweep(args) -> int:
     print(f"sweep {rows.name}: {len(rows)} trials ({rows.executed} run now, {rows.cached} from the cache, "
           f"{len(errors)} failed); rows in {rows.cache_dir}/trials.jsonl")  # fmt: skip
     print(f"the same for all: {common}")
+    if rows.damaged_lines:
+        lines = "line" if rows.damaged_lines == 1 else "lines"
+        print(f"cache: {rows.damaged_lines} damaged {lines} of {rows.cache_dir}/trials.jsonl skipped; "
+              f"{rows.rerun_damaged} trial{'' if rows.rerun_damaged == 1 else 's'} of this sweep run again "
+              "for it (a line whose key is unreadable cannot be matched to its trial)")  # fmt: skip
     return 1 if errors else 0
 
 

@@ -20,11 +20,13 @@ __all__ = [
     "CHECKOUT",
     "DATA_DIR",
     "MAX_FILE_SIZE",
+    "MAX_NESTING",
     "Bound",
     "ParameterError",
     "check_bounds",
     "data_path",
     "load_toml_table",
+    "read_toml",
     "read_toml_strict",
     "results_root",
     "schema_keys",
@@ -139,6 +141,61 @@ def _check_numbers(path: Path, raw: dict) -> None:
                 raise ParameterError(f"{path}: {where} = {value!r} must be a finite number")
 
 
+def _as_path(path) -> Path:
+    try:
+        return Path(path)
+    except TypeError:
+        raise ParameterError(f"{path!r}: not a file path") from None
+
+
+#: Deepest nesting of arrays and tables accepted (a parameter file needs three or four levels).
+MAX_NESTING = 32
+
+
+def _check_nesting(path: Path, raw: dict) -> None:
+    """No array or table nested deeper than :data:`MAX_NESTING` (later code that walks the
+    values recursively, ``repr`` or ``json`` among them, would overflow Python's stack)."""
+    stack = [(raw, 0)]
+    while stack:
+        value, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise ParameterError(f"{path}: not a parameter file (arrays or tables nested deeper than "
+                                 f"{MAX_NESTING} levels)")  # fmt: skip
+        if isinstance(value, dict):
+            stack.extend((v, depth + 1) for v in value.values())
+        elif isinstance(value, list):
+            stack.extend((v, depth + 1) for v in value)
+
+
+def read_toml(path) -> dict:
+    """Read a TOML data file through the hardened path, without a schema.
+
+    The file must be UTF-8 text of at most :data:`MAX_FILE_SIZE` bytes and valid TOML, nested
+    at most :data:`MAX_NESTING` levels, every number finite and within the float range. For
+    files whose keys are optional or typed per key (a sweep spec,
+    :func:`fishlab.experiment.sweep.load_sweep`); :func:`read_toml_strict` adds the schema.
+
+    Raises
+    ------
+    ParameterError
+        One, naming the file: missing, a folder, unreadable, too large, not UTF-8, not TOML,
+        nested too deeply, a number that is not finite or too large.
+    """
+    path = _as_path(path)
+    text = _read_text(path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ParameterError(f"{path}: not a parameter file (arrays or tables nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer beyond Python's digit limit for conversion
+        raise ParameterError(f"{path}: not a parameter file ({exc})") from None
+    _check_nesting(path, raw)
+    _check_numbers(path, raw)
+    return raw
+
+
 def read_toml_strict(path: Path, kinds: dict[str, dict[str, type]]) -> dict:
     """Read a TOML file whose sections and keys must match ``kinds`` exactly.
 
@@ -164,20 +221,8 @@ def read_toml_strict(path: Path, kinds: dict[str, dict[str, type]]) -> dict:
         not TOML or nested too deeply; a missing or unknown section or key, a value of the
         wrong type, a number that is not finite or too large.
     """
-    try:
-        path = Path(path)
-    except TypeError:
-        raise ParameterError(f"{path!r}: not a file path") from None
-    text = _read_text(path)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
-    except RecursionError:
-        raise ParameterError(f"{path}: not a parameter file (arrays or tables nested too deeply)") from None
-    except ValueError as exc:  # e.g. an integer beyond Python's digit limit for conversion
-        raise ParameterError(f"{path}: not a parameter file ({exc})") from None
-    _check_numbers(path, raw)
+    path = _as_path(path)
+    raw = read_toml(path)
     for section in raw:
         if section not in kinds:
             raise ParameterError(f"{path}: unknown section [{section}] (expected one of {sorted(kinds)})")

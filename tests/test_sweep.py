@@ -308,3 +308,93 @@ def test_a_task_whose_worker_dies_runs_again_elsewhere(cluster, tmp_path):
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert (tmp_path / "died").read_text() == "died"  # the first worker died in the task
     assert got == [{"row": {"key": "k0", "value": 42}, "cacheable": True}]  # and it ran again
+
+
+# --- the spec file goes through the hardened reader ------------------------------------------------
+_BAD_SPECS = {
+    "not UTF-8": (b"\xff\xfe[sweep]\x80 garbage", "not UTF-8 text"),
+    "5000-deep array": (b"[sweep]\ncontrollers = ['pid']\nseeds = " + b"[" * 5000 + b"0" + b"]" * 5000,
+                        "nested too deeply"),
+    "400-digit duration": (b"[sweep]\ncontrollers = ['pid']\nseeds = [0]\nduration = " + b"7" * 400 + b"\n",
+                           r"\[sweep\] duration is an integer of \d+ bits, too large"),
+    "3 MB spec": (b"[sweep]\ncontrollers = ['pid']\nseeds = [0]\n" + b"# padding\n" * 300_000,
+                  r"larger than 1048576 bytes \(1 MiB\)"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", [*_BAD_SPECS, "a folder"])
+def test_bad_spec_files_are_one_parameter_error_naming_the_file(tmp_path, case):
+    path = tmp_path / "spec.toml"
+    if case == "a folder":
+        path.mkdir()
+        message = "is a folder"
+    else:
+        data, message = _BAD_SPECS[case]
+        path.write_bytes(data)
+    with pytest.raises(ParameterError, match=message) as info:
+        load_sweep(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+@pytest.mark.parametrize("case", [*_BAD_SPECS, "a folder"])
+def test_cli_sweep_bad_spec_files_exit_2_without_a_traceback(tmp_path, case):
+    import subprocess
+    import sys
+
+    path = tmp_path / "spec.toml"
+    if case == "a folder":
+        path.mkdir()
+    else:
+        path.write_bytes(_BAD_SPECS[case][0])
+    proc = subprocess.run([sys.executable, "-m", "fishlab.cli", "sweep", str(path), "--scheduler", "serial",
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300,
+                          check=False)  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    (line,) = proc.stderr.strip().splitlines()
+    assert line.startswith(f"fishlab sweep: error: {path}: ")
+
+
+def test_damaged_cache_lines_are_counted_and_their_trials_run_again(tmp_path, capsys):
+    specs = [TrialSpec("pid", seed, duration=3.0) for seed in range(3)]
+    folder = tmp_path / "cache"
+    first = run_sweep(specs, scheduler="serial", cache=folder, progress=False)
+    assert (first.executed, first.damaged_lines, first.rerun_damaged) == (3, 0, 0)
+    path = folder / "trials.jsonl"
+    lines = path.read_bytes().splitlines(keepends=True)
+    # line 2 damaged in its row (key legible), a garbage line (no key), line 3 torn mid-write
+    damaged = lines[1][:60] + b"\xff\x00" + lines[1][62:]
+    path.write_bytes(lines[0] + damaged + b"\x01garbage\n" + lines[2][:50])
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    (copy / "trials.jsonl").write_bytes(path.read_bytes())
+    with SweepCache(copy) as cache:  # (opening cuts the torn last line off)
+        assert cache.skipped == 3 and cache.damaged_keys == {first[1]["key"], first[2]["key"]}
+    again = run_sweep(specs, scheduler="serial", cache=folder, progress=False)
+    assert (again.executed, again.cached, again.damaged_lines, again.rerun_damaged) == (2, 1, 3, 2)
+    assert all(_same(a, b) for a, b in zip(first, again, strict=True))
+    # the CLI says so
+    spec = tmp_path / "tiny.toml"
+    spec.write_text('[sweep]\nname = "tiny"\ncontrollers = ["pid"]\nseeds = [0, 1]\nduration = 3.0\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--scheduler", "serial", "--out", str(out)]) == 0
+    assert "cache: " not in capsys.readouterr().out
+    text = (out / "trials.jsonl").read_bytes()
+    (out / "trials.jsonl").write_bytes(text[: len(text) - 30])  # the last line torn
+    assert main(["sweep", str(spec), "--scheduler", "serial", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "(1 run now, 1 from the cache, 0 failed)" in printed
+    assert f"cache: 1 damaged line of {out}/trials.jsonl skipped; 1 trial of this sweep run again" in printed
+
+
+def test_read_toml_refuses_nesting_beyond_its_bound_that_tomllib_parses(tmp_path):
+    from fishlab.config import MAX_NESTING, read_toml
+
+    path = tmp_path / "deep.toml"
+    for depth, ok in ((MAX_NESTING - 1, True), (MAX_NESTING + 5, False)):  # [sweep] adds one level
+        path.write_text("[sweep]\nseeds = " + "[" * depth + "0" + "]" * depth + "\n")
+        if ok:
+            assert read_toml(path)["sweep"]["seeds"]
+        else:
+            with pytest.raises(ParameterError, match=f"nested deeper than {MAX_NESTING} levels"):
+                read_toml(path)

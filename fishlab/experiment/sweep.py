@@ -83,6 +83,7 @@ import inspect
 import json
 import math
 import os
+import re
 import sys
 import time
 import tomllib
@@ -93,7 +94,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fishlab.config import DATA_DIR, ParameterError, results_root
+from fishlab.config import DATA_DIR, ParameterError, read_toml, results_root
 from fishlab.experiment.simulation import CONTROLLERS, PLANT_MODELS, Trial, run_trial
 from fishlab.metrics import EXTRA_METRIC_KEYS, HEADING_STEP_TIME, METRIC_KEYS
 from fishlab.settings import LoopOptions
@@ -509,12 +510,21 @@ def default_cache_dir(name: str) -> Path:
     return results_root() / "sweeps" / name
 
 
+#: A cache key as :meth:`SweepCache.append` writes it at the start of a line (hex digest).
+_KEY_IN_LINE = re.compile(rb'^\{"key": "([0-9a-f]{16,64})"')
+
+
 class SweepCache:
     """The append-only ``trials.jsonl`` of a sweep folder (see the module docstring).
 
     ``rows``: ``{key: row}`` read at opening (a torn last line is skipped, and cut off before the
     first append); :meth:`append` writes one row and fsyncs it. One writer at a time: opening a
     folder another process writes raises ``RuntimeError`` (POSIX ``flock``).
+
+    ``skipped``: damaged lines (not JSON, not a ``{"key", "row"}`` object, or torn) left out at
+    opening; ``damaged_keys``: the cache keys still legible in them (a torn line usually keeps
+    its key), so that :func:`run_sweep` can say how many of its trials run again because their
+    line was damaged.
     """
 
     FILE = "trials.jsonl"
@@ -537,17 +547,24 @@ class SweepCache:
         data = self._fh.read()
         self.rows: dict[str, dict] = {}
         self.skipped = 0
+        self.damaged_keys: set[str] = set()
         end = data.rfind(b"\n") + 1  # complete lines end with a newline
         for line in data[:end].splitlines():
             try:
                 entry = json.loads(line)
                 self.rows[entry["key"]] = entry["row"]
             except (ValueError, KeyError, TypeError):
-                self.skipped += 1
+                self._damaged(line)
         if end < len(data):  # a torn last line (a crash mid-write): skipped, cut off
-            self.skipped += 1
+            self._damaged(data[end:])
             self._fh.truncate(end)
         self._fh.seek(0, os.SEEK_END)
+
+    def _damaged(self, line: bytes) -> None:
+        self.skipped += 1
+        found = _KEY_IN_LINE.search(line)
+        if found:
+            self.damaged_keys.add(found.group(1).decode("ascii"))
 
     def append(self, key: str, row: dict) -> None:
         """Write ``row`` under ``key`` (one line, flushed and fsync'ed)."""
@@ -572,11 +589,16 @@ class SweepCache:
 class SweepRows(list):
     """The rows of :func:`run_sweep` (a list, one dict per spec in input order), with
     ``executed`` (trials run now), ``cached`` (rows served from the cache), ``cache_dir`` (the
-    folder, or None) and ``name``."""
+    folder, or None), ``name``, ``damaged_lines`` (lines of the cache file that could not be
+    read and were skipped, :attr:`SweepCache.skipped`) and ``rerun_damaged`` (trials of this
+    sweep run again because their cached line was damaged; counted when the line still shows
+    its key, so at most ``damaged_lines``)."""
 
-    def __init__(self, rows, executed: int, cached: int, cache_dir: Path | None, name: str):
+    def __init__(self, rows, executed: int, cached: int, cache_dir: Path | None, name: str,
+                 damaged_lines: int = 0, rerun_damaged: int = 0):  # fmt: skip
         super().__init__(rows)
         self.executed, self.cached, self.cache_dir, self.name = executed, cached, cache_dir, name
+        self.damaged_lines, self.rerun_damaged = damaged_lines, rerun_damaged
 
 
 def _sweep_name(specs: list[TrialSpec]) -> str:
@@ -693,7 +715,8 @@ def run_sweep(specs: Iterable[TrialSpec], scheduler=None, cache=None, progress: 
     -------
     SweepRows
         A list of row dicts (module docstring) in the order of ``specs``, with ``executed``,
-        ``cached``, ``cache_dir``, ``name``.
+        ``cached``, ``cache_dir``, ``name``, ``damaged_lines`` (unreadable lines of the cache
+        file, skipped) and ``rerun_damaged`` (trials run again because their line was damaged).
     """
     specs = list(specs)
     for i, spec in enumerate(specs):
@@ -746,8 +769,10 @@ def run_sweep(specs: Iterable[TrialSpec], scheduler=None, cache=None, progress: 
         if store is not None:
             store.close()
     rows = [dict(done[k]) for k in keys]
+    damaged = store.skipped if store is not None else 0
+    rerun = len(store.damaged_keys & set(todo)) if store is not None else 0
     return SweepRows(rows, executed=len(payloads), cached=len(set(keys)) - len(payloads), cache_dir=folder,
-                     name=name)  # fmt: skip
+                     name=name, damaged_lines=damaged, rerun_damaged=rerun)  # fmt: skip
 
 
 def _run_distributed(payloads, scheduler, retries, progress, finished, task=None) -> None:
@@ -851,15 +876,12 @@ def load_sweep(path) -> tuple[str, list[TrialSpec]]:
     Raises
     ------
     ParameterError
-        Naming the file and the key: unknown sections or keys, wrong types, invalid values.
+        One, naming the file (and the key): the file missing, a folder, not UTF-8, over 1 MiB,
+        not TOML, nested too deeply, a number that is not finite or too large
+        (:func:`fishlab.config.read_toml`); unknown sections or keys, wrong types, invalid values.
     """
     path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    raw = read_toml(path)  # the hardened reader: size cap, UTF-8, nesting, finite numbers
     for section in raw:
         if section not in ("sweep", "axes"):
             raise ParameterError(f"{path}: unknown section [{section}] (expected [sweep] and [axes])")
