@@ -155,16 +155,14 @@ MAX_NESTING = 32
 def _check_nesting(path: Path, raw: dict) -> None:
     """No array or table nested deeper than :data:`MAX_NESTING` (later code that walks the
     values recursively, ``repr`` or ``json`` among them, would overflow Python's stack)."""
-    stack = [(raw, 0)]
+    stack = [(raw, 0)]  # the file's top-level table is level 0
     while stack:
         value, depth = stack.pop()
         if depth > MAX_NESTING:
             raise ParameterError(f"{path}: not a parameter file (arrays or tables nested deeper than "
                                  f"{MAX_NESTING} levels)")  # fmt: skip
-        if isinstance(value, dict):
-            stack.extend((v, depth + 1) for v in value.values())
-        elif isinstance(value, list):
-            stack.extend((v, depth + 1) for v in value)
+        children = value.values() if isinstance(value, dict) else value
+        stack.extend((v, depth + 1) for v in children if isinstance(v, dict | list))
 
 
 def read_toml(path) -> dict:
