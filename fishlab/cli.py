@@ -231,7 +231,8 @@ def _save_trial_plot(trial, path: Path) -> None:
 
 
 def _emulate(args) -> int:
-    """A virtual robot on a pseudo-terminal: prints the port, serves it until Ctrl-C (or --duration)."""
+    """A virtual robot on a pseudo-terminal: prints the port, serves it until Ctrl-C, SIGTERM,
+    SIGHUP or the end of --duration, then one closing line ("ended: ...")."""
     from fishlab.hardware.emulator import RealClock, RobotEmulator
 
     robot = _robot(args)
@@ -239,27 +240,125 @@ def _emulate(args) -> int:
         _duration("--duration", args.duration, MAX_LIVE_DURATION)
     _bounded("--status-every", args.status_every, 0.0, 3600.0, "s", lo_open=True)
     state0 = [args.x, args.y, math.radians(args.psi_deg), 0.0, 0.0, 0.0]
-    with RobotEmulator(robot, RealClock(), state0=state0).start() as emu:
-        print(f"robot emulator on {emu.port}", flush=True)
-        print(f"radio link only: connect with fishlab.link.RobotLink({emu.port!r}); Ctrl-C stops.\n"
-              "Its rendered camera lives in this process, so another process cannot close the loop "
-              "around it:\nfor a live session with the emulated robot and its camera run `fishlab live` "
-              f"(no --port; it starts its own emulator). Firmware core: {emu.core}.", flush=True)  # fmt: skip
-        end = None if args.duration is None else time.monotonic() + args.duration
+    signals = _StopSignals()
+    reason, served, st, sent = "interrupted", 0.0, None, 0
+    with signals:
         try:
-            while end is None or time.monotonic() < end:
-                time.sleep(args.status_every if end is None else max(0.0, min(args.status_every,
-                                                                              end - time.monotonic())))
-                p, fins, st = emu.pose(), emu.fins, emu.decoder.stats
-                print(f"t = {emu.clock.now():7.1f} s  X = {p.x:.3f} m  Y = {p.y:.3f} m  "
-                      f"psi = {math.degrees(p.psi):7.2f} deg  fins "
-                      f"{math.degrees(fins.right.gammaA):4.1f}/{math.degrees(fins.left.gammaA):4.1f} deg  "
-                      f"frames {st.frames}  crc errors {st.crc_errors}  rejected {emu.rejected}",
-                      flush=True)  # fmt: skip
+            with RobotEmulator(robot, RealClock(), state0=state0).start() as emu:
+                reason, served = _serve_emulator(emu, args)
+                st, sent = emu.firmware.status(), emu.status_frames_sent
         except KeyboardInterrupt:
-            pass
-    print("emulator closed")
+            reason = "interrupted"
+        except _Signalled as exc:
+            reason = f"interrupted by {exc.name}"
+    if st is None:
+        print(f"ended: {reason} while the emulator started; emulator closed", flush=True)
+    else:
+        print(f"ended: {reason} after {served:.1f} s; the robot obeyed {st['accepted']} frames "
+              f"({st['rejected']} refused, {st['stale']} stale, {st['crc_errors']} crc errors, "
+              f"{st['malformed']} malformed) and sent {sent} status frames; emulator closed",
+              flush=True)  # fmt: skip
+    signals.end_by_signal()  # SIGTERM/SIGHUP: the process now ends by it, as it would have
     return 0
+
+
+def _serve_emulator(emu, args) -> tuple[str, float]:
+    """Print the port and a status line every --status-every s until --duration or a stop;
+    returns (why it ended, s served)."""
+    print(f"robot emulator on {emu.port}", flush=True)
+    print(f"radio link only: connect with fishlab.link.RobotLink({emu.port!r}); Ctrl-C stops.\n"
+          "Its rendered camera lives in this process, so another process cannot close the loop "
+          "around it:\nfor a live session with the emulated robot and its camera run `fishlab live` "
+          f"(no --port; it starts its own emulator). Firmware core: {emu.core}.", flush=True)  # fmt: skip
+    started = time.monotonic()
+    end = None if args.duration is None else started + args.duration
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(args.status_every if end is None else max(0.0, min(args.status_every,
+                                                                          end - time.monotonic())))
+            p, fins, st = emu.pose(), emu.fins, emu.decoder.stats
+            print(f"t = {emu.clock.now():7.1f} s  X = {p.x:.3f} m  Y = {p.y:.3f} m  "
+                  f"psi = {math.degrees(p.psi):7.2f} deg  fins "
+                  f"{math.degrees(fins.right.gammaA):4.1f}/{math.degrees(fins.left.gammaA):4.1f} deg  "
+                  f"frames {st.frames}  crc errors {st.crc_errors}  rejected {emu.rejected}",
+                  flush=True)  # fmt: skip
+    except KeyboardInterrupt:
+        return "interrupted", time.monotonic() - started
+    except _Signalled as exc:
+        return f"interrupted by {exc.name}", time.monotonic() - started
+    return "duration reached", time.monotonic() - started
+
+
+class _Signalled(BaseException):
+    """SIGTERM or SIGHUP arrived while a command was serving (see :class:`_StopSignals`)."""
+
+    def __init__(self, signum: int):
+        import signal
+
+        super().__init__(signum)
+        self.signum = signum
+        self.name = signal.Signals(signum).name
+
+
+class _StopSignals:
+    """SIGTERM and SIGHUP end a long-running command as Ctrl-C does, closing line included.
+
+    Within the ``with`` block (main thread only) the first of them raises :class:`_Signalled`
+    (``raising=True``, ``fishlab emulate``) or is recorded (``raising=False``: ``fishlab live``,
+    whose session installs its own handlers for its run and hands the signal on to these when
+    it has stopped the fins); a second one ends the process at once. After the closing line,
+    :meth:`end_by_signal` ends the process by the signal that came, with its default action, so
+    that a parent sees what it sent. A signal ignored before (``nohup``) stays ignored.
+    """
+
+    def __init__(self, raising: bool = True, on_signal=None):
+        self.raising = raising
+        self.on_signal = on_signal
+        self.received: int | None = None
+        self._previous: dict = {}
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        for name in ("SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is None or signal.getsignal(sig) in (signal.SIG_IGN, None):
+                continue
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        import signal
+
+        if self.received is not None:  # a second one: end now
+            signal.signal(signum, signal.SIG_DFL)
+            signal.raise_signal(signum)
+        self.received = signum
+        if self.on_signal is not None:
+            self.on_signal()
+        if self.raising:
+            raise _Signalled(signum)
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous = {}
+
+    def end_by_signal(self) -> None:
+        """End the process by the signal that came (default action), if one did."""
+        import signal
+
+        if self.received is None:
+            return
+        sys.stdout.flush()
+        sys.stderr.flush()
+        signal.signal(self.received, signal.SIG_DFL)
+        signal.raise_signal(self.received)
 
 
 class _PacedClock:
@@ -330,11 +429,11 @@ def _scaling(value: str):
 
 
 def _live(args) -> int:
-    """A live tracking session: the real robot with --port or FISHLAB_HARDWARE=1, else the emulator."""
-    from fishlab.hardware.live import Session
-    from fishlab.viz.explorers import make_reference
-    from fishlab.viz.live_view import StatusLine
+    """A live tracking session: the real robot with --port or FISHLAB_HARDWARE=1, else the emulator.
 
+    SIGTERM and SIGHUP end it as Ctrl-C does: the fins stopped, the port and log closed, the
+    closing line ("ended: ...") printed; then the process ends by the signal.
+    """
     robot = _robot(args)
     _duration("--duration", args.duration, MAX_LIVE_DURATION)
     _bounded("--speed", args.speed, 0.0, 1000.0, "x real time", lo_open=True)
@@ -346,11 +445,38 @@ def _live(args) -> int:
     log_root = _writable_folder("--log-root", args.log_root) if args.log_root else None
     scaling = _scaling(args.scaling)
     camera = _camera(args)
+    holder: dict = {}
+    signals = _StopSignals(on_signal=lambda: holder["session"].stop() if "session" in holder else None)
+    with signals:
+        try:
+            result, clock = _run_live(args, robot, log_root, scaling, camera, holder, signals)
+        except _Signalled as exc:  # while setting up, before the session ran
+            print(f"ended: interrupted by {exc.name} before the session started; no frame sent", flush=True)
+            result = None
+    if result is not None:
+        err = result.position_error()
+        print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent; "
+              f"log: {result.log_dir}")  # fmt: skip
+        if len(err):
+            print(f"position error: mean {err.mean():.3f} m, final {err[-1]:.3f} m")
+        if isinstance(clock, _PacedClock) and clock.achieved_speed() < 0.9 * args.speed:
+            print(f"note: the computer kept up {clock.achieved_speed():.2g}x real time (asked --speed "
+                  f"{args.speed:g}); every frame was still processed, the session just took "
+                  "longer")  # fmt: skip
+    signals.end_by_signal()
+    return 0 if result is not None and result.reason == "completed" else 1
+
+
+def _run_live(args, robot, log_root, scaling, camera, holder, signals):
+    """Build the session of ``fishlab live`` and run it; returns (result, clock)."""
+    from fishlab.hardware.live import Session
+    from fishlab.viz.explorers import make_reference
+    from fishlab.viz.live_view import StatusLine
+
     reference = make_reference(args.reference)
     clock = None
     if not args.port:
         clock = None if args.fast else _PacedClock(args.speed)
-    holder = {}
 
     def view(ref, tank_size):
         holder["status"] = StatusLine(ref, tank_size, link_stats=lambda: _link_stats(holder.get("session")))
@@ -364,20 +490,16 @@ def _live(args) -> int:
                                                       else f"emulator at {args.speed:g}x real time")
     print(f"fishlab live: {mode}, {args.controller}, reference {args.reference}, {args.duration:g} s",
           flush=True)  # fmt: skip
+    # from here a signal is only recorded: the session installs its own handlers for its run, stops
+    # the fins and the loop on SIGTERM/SIGHUP, then hands the signal on to these
+    signals.raising = False
+    if signals.received is not None:
+        raise _Signalled(signals.received)
     try:
-        result = session.run(args.duration)
+        return session.run(args.duration), clock
     finally:
         if "status" in holder:
             holder["status"].close()
-    err = result.position_error()
-    print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent; "
-          f"log: {result.log_dir}")  # fmt: skip
-    if len(err):
-        print(f"position error: mean {err.mean():.3f} m, final {err[-1]:.3f} m")
-    if isinstance(clock, _PacedClock) and clock.achieved_speed() < 0.9 * args.speed:
-        print(f"note: the computer kept up {clock.achieved_speed():.2g}x real time (asked --speed "
-              f"{args.speed:g}); every frame was still processed, the session just took longer")  # fmt: skip
-    return 0 if result.reason == "completed" else 1
 
 
 def _link_stats(session) -> dict:

@@ -139,3 +139,77 @@ def test_trial_output_paths_are_checked(capsys, tmp_path):
     assert "--plot" in err and ".png" in err
     err = _error(capsys, ["trial", "pid", "--save-csv", str(tmp_path / "missing" / "t.csv")])
     assert "--save-csv" in err and "does not exist" in err
+
+
+# --- closing lines -------------------------------------------------------------------------------
+def _start(argv, tmp_path):
+    """``python -m fishlab.cli ARGV`` with stdout to a file (read after it ended)."""
+    import os
+    import signal
+
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with (tmp_path / "stdout.txt").open("w") as out, (tmp_path / "stderr.txt").open("w") as err:
+        # the default SIGTERM/SIGHUP action, as from a shell (under nohup the test run ignores SIGHUP)
+        proc = subprocess.Popen([sys.executable, "-m", "fishlab.cli", *argv], stdout=out, stderr=err, env=env,
+                                preexec_fn=lambda: [signal.signal(s, signal.SIG_DFL)
+                                                    for s in (signal.SIGTERM, signal.SIGHUP)])  # fmt: skip
+    return proc, tmp_path / "stdout.txt", tmp_path / "stderr.txt"
+
+
+def _wait_for(path, text, proc, timeout=240.0):
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if text in path.read_text():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{text!r} not printed in {timeout} s: {path.read_text()[-2000:]}")
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_live_prints_its_closing_line_after_a_signal_then_ends_by_it(tmp_path, name):
+    import signal
+    import time
+
+    signum = getattr(signal, name)
+    proc, out, err = _start(["live", "--duration", "600", "--controller", "pid", "--log-root",
+                             str(tmp_path / "logs")], tmp_path)  # fmt: skip
+    try:
+        _wait_for(err, "| frames ", proc)  # the session's status line: the loop runs
+        time.sleep(1.0)
+        proc.send_signal(signum)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = out.read_text()
+    assert proc.returncode == -signum, (text, err.read_text()[-2000:])
+    assert f"ended: interrupted by {name}; " in text and "commands sent; log: " in text
+    assert "Traceback" not in err.read_text()
+
+
+def test_emulate_duration_ends_with_a_closing_line(capsys):
+    assert main(["emulate", "--duration", "0.6", "--status-every", "0.25"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-1].startswith("ended: duration reached after 0.") and lines[-1].endswith("emulator closed")
+    assert "the robot obeyed 0 frames" in lines[-1] and "status frames" in lines[-1]
+
+
+def test_emulate_prints_its_closing_line_after_sigterm(tmp_path):
+    import signal
+
+    proc, out, err = _start(["emulate", "--status-every", "0.2"], tmp_path)
+    try:
+        _wait_for(out, "t = ", proc)  # serving
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    last = out.read_text().strip().splitlines()[-1]
+    assert proc.returncode == -signal.SIGTERM
+    assert last.startswith("ended: interrupted by SIGTERM after ") and last.endswith("emulator closed")
+    assert "Traceback" not in err.read_text()
