@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from fishlab.hardware.link import (
     COMMAND_FRAME_SIZE,
+    MAX_ENCODED_STATUS,
     START,
     STATUS_FRAME_SIZE,
     STOP_FRAME_SIZE,
@@ -160,8 +161,8 @@ def test_million_random_bytes_no_exception_no_false_accept():
     runs = [r for r in data.split(b"\x00")[:-1] if r]  # candidate frames between two zeros
     st_ = dec.stats
     assert st_.malformed + st_.crc_errors + st_.invalid == len(runs)
-    tail = len(data.split(b"\x00")[-1])  # the incomplete last run (held, beyond 40 bytes dropped)
-    assert st_.discarded_bytes == sum(map(len, runs)) + max(0, tail - 40)
+    tail = len(data.split(b"\x00")[-1])  # the incomplete last run (held, beyond 48 bytes dropped)
+    assert st_.discarded_bytes == sum(map(len, runs)) + max(0, tail - MAX_ENCODED_STATUS)
     assert elapsed < 10.0  # measured ~0.05 s; benchmarks/link.py prints the throughput
 
 
@@ -278,7 +279,7 @@ def test_status_frames_roundtrip_and_are_kept_apart_from_commands():
                     watchdog_left=1.499, supply_voltage=None, uptime=123.456, accepted=4243, bad_frames=3,
                     rejected=1, stale=2, lost=5)  # fmt: skip
     w = encode_status(status)
-    assert len(w) == STATUS_FRAME_SIZE == 36 and cobs_decode(w[1:-1])[1] == TYPE_STATUS
+    assert len(w) == STATUS_FRAME_SIZE == 42 and cobs_decode(w[1:-1])[1] == TYPE_STATUS
     assert cobs_decode(w[1:-1])[8 + 7 : 8 + 9] == b"\xff\xff"  # supply absent
     cmd = Command(seq=1, amp_right=0.1, amp_left=0.1, epoch=9)
     dec = FrameDecoder()

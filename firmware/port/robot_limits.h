@@ -18,4 +18,8 @@
     250000ul, /* status_period_us, us */ \
 }
 
+/* The limits fingerprint the status frames carry (fc_limits_fingerprint of the limits above;
+ * the core computes it at start-up, the port test checks the two agree). */
+#define FISH_ROBOT_FINGERPRINT 0x70ed9d05ul
+
 #endif

@@ -1,18 +1,24 @@
 /*
  * fuzz_decoder.c -- random-stream fuzz of the frame decoder and the robot core.
  *
- * Usage: fuzz_decoder [frames [seed]] (default 1200000 frames, seed 20261212). Deterministic:
- * the stream comes from a seeded splitmix64 generator. Each step emits one of
+ * Usage: fuzz_decoder [frames [seed]] (default 1200000 frames, seed 20261212), run twice: in the
+ * plain mode, then in the authenticated mode (decoder and core with a test key, every intact
+ * frame signed with it). Deterministic: the stream comes from a seeded splitmix64 generator.
+ * Each step emits one of
  *   - an intact frame (command or stop, random fields, some outside the protocol bounds),
  *   - random garbage (any bytes, zeros included), a long run without delimiter,
  *   - a frame with 1-3 flipped bits, a truncated frame, a frame with a dropped or replaced
  *     byte, a frame without its trailing delimiter,
+ *   - authenticated mode only: a forged frame (a random MAC under a valid CRC: a transmitter
+ *     without the key), a frame signed with another key, a plain frame (no MAC), a frame whose
+ *     MAC is cut short (CRC made valid again), and a replay of an earlier intact frame,
  * all fed one byte at a time to a decoder and to a robot core (ticked every 20 ms of stream).
  *
  * Checked: every intact frame is decoded, with its fields, at its trailing delimiter (an
  * intact frame whose values are outside the protocol bounds is counted invalid instead);
  * nothing else is decoded except corrupted frames that pass the CRC by chance (reported; with
- * CRC-16 about 2^-16 of the corrupted frames that survive COBS and the length check); the
+ * CRC-16 about 2^-16 of the corrupted frames that survive COBS and the length check; in the
+ * authenticated mode none at all: a chance acceptance needs the CRC and the 64-bit MAC); the
  * robot never obeys a command beyond its limits, obeys sequence numbers in order within an
  * epoch, and its servo angles stay finite and within the servo range. Run under
  * AddressSanitizer + UndefinedBehaviorSanitizer by `make sanitize`.
@@ -42,8 +48,11 @@ static uint32_t below(uint32_t n)
 static fc_decoder dec;
 static fc_core core;
 static fc_limits lim;
+static int auth_mode;
+static fc_mac_key key, other_key;
 static unsigned long stream_bytes, tick_bytes;
 static unsigned long decoded_unexpected, recovered, obeyed, intact, intact_invalid, corrupted, failures;
+static unsigned long forged, decoded_forged, obeyed_forged;
 static int last_obeyed_valid;
 static uint32_t last_epoch;
 static uint16_t last_seq;
@@ -95,7 +104,7 @@ static int push(uint8_t b, fc_command *got)
         tick_bytes = 0;
         fc_core_tick(&core, 20000);
         if (fc_core_status_due(&core)) {
-            uint8_t st[FC_MAX_WIRE_LEN];
+            uint8_t st[FC_STATUS_OUT_MAX];
             if (fc_core_status_frame(&core, st, sizeof st) == 0) {
                 fail("status frame");
             }
@@ -135,6 +144,44 @@ static void push_garbage(const uint8_t *p, size_t n)
             unexpected(&got);
         }
     }
+}
+
+/* A frame no one without the key can make valid: nothing may be decoded or obeyed from it. */
+static void push_forged(const uint8_t *p, size_t n)
+{
+    fc_command got;
+    size_t i;
+    for (i = 0; i < n; i++) {
+        uint32_t before = core.stats.accepted;
+        if (push(p[i], &got)) {
+            if (i + 1 < n && (same(&got, &recent[0]) || same(&got, &recent[1]))) {
+                recovered++; /* the leading delimiter ended an earlier, intact frame */
+            } else {
+                decoded_forged++;
+                fail("a forged frame decoded");
+            }
+        }
+        if (i + 1 == n && core.stats.accepted != before) {
+            obeyed_forged++;
+        }
+    }
+    forged++;
+}
+
+/* Re-seal raw[0..n) (header, payload and n_mac MAC bytes) with a valid CRC into a wire frame. */
+static size_t reseal(uint8_t *raw, size_t n, uint8_t *w, size_t cap)
+{
+    uint16_t crc = fc_crc16(0xFFFFu, raw, n);
+    size_t k;
+    raw[n] = (uint8_t)(crc >> 8);
+    raw[n + 1] = (uint8_t)crc;
+    if (cap < n + 5) {
+        return 0;
+    }
+    w[0] = 0;
+    k = fc_cobs_encode(raw, n + 2, w + 1, cap - 2);
+    w[k + 1] = 0;
+    return k + 2;
 }
 
 static fc_command random_command(void)
@@ -208,13 +255,16 @@ static void push_intact(const fc_command *k, const uint8_t *w, size_t n)
     intact_invalid += !valid;
 }
 
-int main(int argc, char **argv)
+static void run(unsigned long frames, unsigned long seed)
 {
-    unsigned long frames = argc > 1 ? strtoul(argv[1], NULL, 10) : 1200000ul;
-    unsigned long seed = argc > 2 ? strtoul(argv[2], NULL, 10) : 20261212ul;
     unsigned long f;
     uint8_t w[FC_MAX_WIRE_LEN], g[300];
     rng_state = seed;
+    stream_bytes = tick_bytes = 0;
+    decoded_unexpected = recovered = obeyed = intact = intact_invalid = corrupted = 0;
+    forged = decoded_forged = obeyed_forged = 0;
+    last_obeyed_valid = 0;
+    memset(recent, 0, sizeof recent);
     lim.amp_max = 6981;
     lim.zeta_min = 2857;
     lim.zeta_max = 35000;
@@ -229,10 +279,46 @@ int main(int argc, char **argv)
     if (fc_core_init(&core, &lim) != 0) {
         fail("limits");
     }
+    if (auth_mode) {
+        uint8_t k[FC_KEY_LEN];
+        unsigned i;
+        for (i = 0; i < FC_KEY_LEN; i++) {
+            k[i] = (uint8_t)i; /* the test key of test_vectors/key.txt */
+        }
+        fc_mac_key_init(&key, k, sizeof k);
+        fc_decoder_set_key(&dec, k, sizeof k);
+        fc_core_set_key(&core, k, sizeof k);
+        k[0] ^= 0x80u;
+        fc_mac_key_init(&other_key, k, sizeof k);
+    } else {
+        memset(&key, 0, sizeof key);
+    }
     for (f = 0; f < frames; f++) {
         fc_command k = random_command();
-        size_t n = fc_encode_command(&k, w, sizeof w), i;
+        size_t n = fc_encode_command_mac(&k, auth_mode ? &key : NULL, w, sizeof w), i;
         uint32_t r = below(100);
+        if (auth_mode && below(10) == 0) { /* an attack without the key (not a step of r) */
+            uint8_t raw[FC_MAX_RAW_LEN + 2], fw[FC_MAX_WIRE_LEN];
+            long len = fc_cobs_decode(w + 1, n - 2, raw, sizeof raw);
+            size_t body = (size_t)len - FC_CRC_LEN - FC_MAC_LEN, m = 0;
+            uint32_t kind = below(5);
+            if (kind == 0) { /* a random MAC under a valid CRC */
+                for (i = 0; i < FC_MAC_LEN; i++) {
+                    raw[body + i] = (uint8_t)below(256);
+                }
+                m = reseal(raw, body + FC_MAC_LEN, fw, sizeof fw);
+            } else if (kind == 1) { /* signed with another key */
+                m = fc_encode_command_mac(&k, &other_key, fw, sizeof fw);
+            } else if (kind == 2) { /* no MAC at all */
+                m = fc_encode_command(&k, fw, sizeof fw);
+            } else if (kind == 3) { /* the MAC cut short, the CRC made valid */
+                m = reseal(raw, body + below(FC_MAC_LEN), fw, sizeof fw);
+            } else { /* a header or payload bit flipped, the CRC made valid: only the MAC can tell */
+                raw[below((uint32_t)body)] ^= (uint8_t)(1u << below(8));
+                m = reseal(raw, body + FC_MAC_LEN, fw, sizeof fw);
+            }
+            push_forged(fw, m);
+        }
         if (r < 55 || r >= 66) { /* the steps that send (part of) frame k */
             recent[1] = recent[0];
             recent[0] = k;
@@ -284,8 +370,9 @@ int main(int argc, char **argv)
         fc_command got;
         push(0, &got); /* end the last frame */
     }
-    printf("fuzz: %lu frames (%lu intact, %lu of them outside the protocol bounds, %lu corrupted), %lu bytes\n",
-           frames, intact, intact_invalid, corrupted, stream_bytes);
+    printf("fuzz (%s mode): %lu frames (%lu intact, %lu of them outside the protocol bounds, %lu corrupted), "
+           "%lu bytes\n",
+           auth_mode ? "authenticated" : "plain", frames, intact, intact_invalid, corrupted, stream_bytes);
     printf("decoder: %lu frames, %lu crc errors, %lu malformed, %lu invalid; damaged frames recovered whole: "
            "%lu; corrupted frames accepted by chance: %lu\n",
            (unsigned long)dec.stats.frames, (unsigned long)dec.stats.crc_errors, (unsigned long)dec.stats.malformed,
@@ -293,14 +380,36 @@ int main(int argc, char **argv)
     printf("robot: %lu obeyed, %lu rejected, %lu stale, %lu sessions, %lu watchdog trips\n", obeyed,
            (unsigned long)core.stats.rejected, (unsigned long)core.stats.stale, (unsigned long)core.stats.sessions,
            (unsigned long)core.stats.watchdog_trips);
-    /* chance acceptances: each needs a corrupted frame that passes COBS, the length, version and
-     * type checks and then the CRC (2^-16); allow four times the expectation from the CRC errors */
-    if ((double)decoded_unexpected > 4.0 + 4.0 * (double)dec.stats.crc_errors / 65536.0) {
+    if (auth_mode) {
+        printf("authentication: %lu forged, foreign-key, plain or cut frames, %lu decoded, %lu obeyed; %lu bad MAC, "
+               "%lu missing MAC\n",
+               forged, decoded_forged, obeyed_forged,
+               (unsigned long)dec.stats.bad_mac, (unsigned long)dec.stats.missing_mac);
+        /* with the MAC a chance acceptance needs the CRC and 64 bits: none may happen */
+        if (decoded_unexpected != 0 || decoded_forged != 0 || obeyed_forged != 0) {
+            fail("a frame without the key accepted");
+        }
+        if (forged < frames / 20) {
+            fail("too few forged frames");
+        }
+    } else if ((double)decoded_unexpected > 4.0 + 4.0 * (double)dec.stats.crc_errors / 65536.0) {
+        /* chance acceptances: each needs a corrupted frame that passes COBS, the length, version
+         * and type checks and then the CRC (2^-16); allow four times the expectation */
         fail("too many corrupted frames accepted");
     }
     if (frames >= 1000000ul && intact < frames / 2) {
         fail("too few intact frames");
     }
+}
+
+int main(int argc, char **argv)
+{
+    unsigned long frames = argc > 1 ? strtoul(argv[1], NULL, 10) : 1200000ul;
+    unsigned long seed = argc > 2 ? strtoul(argv[2], NULL, 10) : 20261212ul;
+    auth_mode = 0;
+    run(frames, seed);
+    auth_mode = 1;
+    run(frames, seed + 1u);
     printf("%lu passed, %lu failed\n", failures ? 0ul : 1ul, failures);
     return failures ? 1 : 0;
 }

@@ -27,6 +27,8 @@ static int passed, failed;
     } while (0)
 
 static const char *vector_dir = "test_vectors";
+static uint8_t test_key[FC_KEY_LEN]; /* test_vectors/key.txt */
+static fc_mac_key test_mac_key;
 
 /* ---- helpers ------------------------------------------------------------------------------ */
 static size_t unhex(const char *s, uint8_t *out, size_t cap)
@@ -113,6 +115,16 @@ static fc_command stop(uint32_t epoch, uint16_t seq)
     return k;
 }
 
+static uint16_t get16(const uint8_t *p)
+{
+    return (uint16_t)(((unsigned)p[0] << 8) | p[1]);
+}
+
+static uint32_t get32(const uint8_t *p)
+{
+    return ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) | ((uint32_t)p[2] << 8) | (uint32_t)p[3];
+}
+
 /* Feed a frame to the core byte by byte; returns how many frames it obeyed. */
 static int feed(fc_core *c, const uint8_t *data, size_t n, fc_command *last)
 {
@@ -129,6 +141,50 @@ static int send(fc_core *c, fc_command k)
     uint8_t wire[FC_MAX_WIRE_LEN];
     size_t n = fc_encode_command(&k, wire, sizeof wire);
     return feed(c, wire, n, NULL);
+}
+
+static int send_signed(fc_core *c, fc_command k, const fc_mac_key *key)
+{
+    uint8_t wire[FC_MAX_WIRE_LEN];
+    size_t n = fc_encode_command_mac(&k, key, wire, sizeof wire);
+    return feed(c, wire, n, NULL);
+}
+
+static void read_test_key(void)
+{
+    char line[256];
+    FILE *f = open_vectors("key.txt");
+    size_t n = 0;
+    if (!f) {
+        return;
+    }
+    while (next_line(f, line, sizeof line)) {
+        n = unhex(line, test_key, sizeof test_key);
+    }
+    fclose(f);
+    CHECK(n == FC_KEY_LEN, "key.txt holds a %u-byte key (%zu)", FC_KEY_LEN, n);
+    CHECK(fc_mac_key_init(&test_mac_key, test_key, sizeof test_key) == 0 && test_mac_key.set, "test key");
+}
+
+/* The frames of a wire byte string: each frame's raw bytes (COBS decoded) into raws[k]. */
+static int split_frames(const uint8_t *w, size_t n, uint8_t raws[][FC_MAX_RAW_LEN], long *lens, int max)
+{
+    size_t i = 0, start;
+    int k = 0;
+    while (i < n && k < max) {
+        while (i < n && w[i] == 0) {
+            i++;
+        }
+        start = i;
+        while (i < n && w[i] != 0) {
+            i++;
+        }
+        if (i > start) {
+            lens[k] = fc_cobs_decode(w + start, i - start, raws[k], FC_MAX_RAW_LEN);
+            k++;
+        }
+    }
+    return k;
 }
 
 static int same_command(const fc_command *a, const fc_command *b)
@@ -213,7 +269,7 @@ static void test_frame_vectors(void)
 {
     char line[8192], kind[32], hex[4096];
     uint8_t wire[256], mine[FC_MAX_WIRE_LEN];
-    int frames = 0, rejects = 0;
+    int frames = 0, rejects = 0, aframes = 0, arejects = 0;
     FILE *f = open_vectors("frames.txt");
     if (!f) {
         return;
@@ -222,14 +278,14 @@ static void test_frame_vectors(void)
         if (sscanf(line, "%31s", kind) != 1) {
             continue;
         }
-        if (strcmp(kind, "frame") == 0) {
+        if (strcmp(kind, "frame") == 0 || strcmp(kind, "aframe") == 0) {
             unsigned type, seq, ar, al, z, b, p;
             unsigned long epoch;
             fc_command k, got;
             fc_decoder d;
             size_t n, m, i;
-            int hits = 0;
-            if (sscanf(line, "frame %u %lu %u %u %u %u %u %u %4095s", &type, &epoch, &seq, &ar, &al, &z, &b, &p,
+            int hits = 0, auth = kind[0] == 'a';
+            if (sscanf(line, "%*s %u %lu %u %u %u %u %u %u %4095s", &type, &epoch, &seq, &ar, &al, &z, &b, &p,
                        hex) != 9) {
                 CHECK(0, "bad frame line: %.60s", line);
                 continue;
@@ -244,28 +300,43 @@ static void test_frame_vectors(void)
             k.bias = (uint16_t)b;
             k.period = (uint16_t)p;
             n = unhex(hex, wire, sizeof wire);
-            m = fc_encode_command(&k, mine, sizeof mine);
-            CHECK(m == n && memcmp(mine, wire, n) == 0, "encoding of frame seq %u", seq);
+            m = fc_encode_command_mac(&k, auth ? &test_mac_key : NULL, mine, sizeof mine);
+            CHECK(m == n && memcmp(mine, wire, n) == 0, "encoding of %s seq %u", kind, seq);
             fc_decoder_init(&d);
+            if (auth) {
+                fc_decoder_set_key(&d, test_key, sizeof test_key);
+            }
             memset(&got, 0, sizeof got);
             for (i = 0; i < n; i++) {
                 hits += fc_decoder_push(&d, wire[i], &got);
             }
-            CHECK(hits == 1 && same_command(&got, &k), "decoding of frame seq %u (%d hits)", seq, hits);
-            frames++;
-        } else if (strcmp(kind, "reject") == 0) {
+            CHECK(hits == 1 && same_command(&got, &k) && got.authenticated == auth, "decoding of %s seq %u (%d hits)",
+                  kind, seq, hits);
+            if (auth) { /* a decoder without the key refuses it, counted */
+                fc_decoder_init(&d);
+                for (i = 0, hits = 0; i < n; i++) {
+                    hits += fc_decoder_push(&d, wire[i], &got);
+                }
+                CHECK(hits == 0 && d.stats.unkeyed_mac == 1, "%s seq %u without the key", kind, seq);
+            }
+            frames += !auth;
+            aframes += auth;
+        } else if (strcmp(kind, "reject") == 0 || strcmp(kind, "areject") == 0) {
             char counter[32];
             fc_decoder d;
             fc_command got;
             size_t n, i;
             int hits = 0;
             uint32_t before, after;
-            if (sscanf(line, "reject %31s %4095s", counter, hex) != 2) {
+            if (sscanf(line, "%*s %31s %4095s", counter, hex) != 2) {
                 CHECK(0, "bad reject line: %.60s", line);
                 continue;
             }
             n = unhex(hex, wire, sizeof wire);
             fc_decoder_init(&d);
+            if (kind[0] == 'a') {
+                fc_decoder_set_key(&d, test_key, sizeof test_key);
+            }
             for (i = 0; i < n; i++) {
                 hits += fc_decoder_push(&d, wire[i], &got);
             }
@@ -276,40 +347,52 @@ static void test_frame_vectors(void)
                 after = d.stats.malformed;
             } else if (strcmp(counter, "invalid") == 0) {
                 after = d.stats.invalid;
+            } else if (strcmp(counter, "bad_mac") == 0) {
+                after = d.stats.bad_mac;
+            } else if (strcmp(counter, "missing_mac") == 0) {
+                after = d.stats.missing_mac;
+            } else if (strcmp(counter, "unkeyed_mac") == 0) {
+                after = d.stats.unkeyed_mac;
             } else {
                 CHECK(0, "unknown counter %s", counter);
                 continue;
             }
-            CHECK(hits == 0 && after == before + 1, "reject %s: hits %d, counter %u (%.40s)", counter, hits,
+            CHECK(hits == 0 && after == before + 1, "%s %s: hits %d, counter %u (%.40s)", kind, counter, hits,
                   (unsigned)after, hex);
-            rejects++;
+            rejects += kind[0] != 'a';
+            arejects += kind[0] == 'a';
         }
     }
     fclose(f);
     CHECK(frames >= 10 && rejects >= 5, "frames.txt: %d frames, %d rejects", frames, rejects);
+    CHECK(aframes >= 5 && arejects >= 8, "frames.txt: %d authenticated frames, %d rejects", aframes, arejects);
 }
 
 static void test_status_vectors(void)
 {
-    char line[8192], hex[4096];
-    uint8_t wire[256], mine[FC_MAX_WIRE_LEN];
-    int count = 0;
+    char line[8192], hex[4096], mode[16];
+    uint8_t wire[512], mine[FC_STATUS_OUT_MAX];
+    int count = 0, with_limits = 0;
     FILE *f = open_vectors("status.txt");
     if (!f) {
         return;
     }
     while (next_line(f, line, sizeof line)) {
-        unsigned long epoch, uptime;
-        unsigned sseq, last, fin, wd, flags, remaining, supply, acc, bad, rej, stale, lost;
+        unsigned long epoch, uptime, fingerprint;
+        unsigned sseq, last, fin, wd, flags, remaining, supply, acc, bad, rej, stale, lost, authf;
         fc_limits lim = paper_limits();
         fc_core c;
         size_t n, m;
-        if (sscanf(line, "status %lu %u %u %u %u %u %u %u %lu %u %u %u %u %u %4095s", &epoch, &sseq, &last, &fin,
-                   &wd, &flags, &remaining, &supply, &uptime, &acc, &bad, &rej, &stale, &lost, hex) != 15) {
+        if (sscanf(line, "status %15s %lu %u %u %u %u %u %u %u %lu %u %u %u %u %u %u %lu %4095s", mode, &epoch, &sseq,
+                   &last, &fin, &wd, &flags, &remaining, &supply, &uptime, &acc, &bad, &rej, &stale, &lost, &authf,
+                   &fingerprint, hex) != 18) {
             CHECK(0, "bad status line: %.60s", line);
             continue;
         }
         fc_core_init(&c, &lim);
+        if (strcmp(mode, "auth") == 0) {
+            fc_core_set_key(&c, test_key, sizeof test_key);
+        }
         c.epoch = (uint32_t)epoch;
         c.status_seq = (uint16_t)sseq;
         c.last_seq = (uint16_t)last;
@@ -326,14 +409,82 @@ static void test_status_vectors(void)
         c.stats.rejected = rej;
         c.stats.stale = stale;
         c.stats.lost = lost;
+        c.dec.stats.bad_mac = authf;
+        c.fingerprint = (uint32_t)fingerprint;
         n = unhex(hex, wire, sizeof wire);
         m = fc_core_status_frame(&c, mine, sizeof mine);
-        CHECK(m == n && memcmp(mine, wire, n) == 0, "status frame seq %u", sseq);
+        CHECK(m == n && memcmp(mine, wire, n) == 0, "%s status frame seq %u (%zu bytes, want %zu)", mode, sseq, m,
+              n);
         CHECK(c.status_seq == (uint16_t)(sseq + 1u), "status seq advances");
+        with_limits += n > FC_MAX_WIRE_LEN;
         count++;
     }
     fclose(f);
-    CHECK(count >= 3, "status.txt has %d vectors", count);
+    CHECK(count >= 6 && with_limits >= 3, "status.txt has %d vectors, %d with the limits frame", count, with_limits);
+}
+
+static void test_blake2s_vectors(void)
+{
+    /* independent of Python: RFC 7693 appendix B and the BLAKE2 reference's keyed test values */
+    static const uint8_t abc_digest[32] = {0x50, 0x8C, 0x5E, 0x8C, 0x32, 0x7C, 0x14, 0xE2, 0xE1, 0xA7, 0x2B,
+                                           0xA3, 0x4E, 0xEB, 0x45, 0x2F, 0x37, 0x45, 0x8B, 0x20, 0x9E, 0xD6,
+                                           0x3A, 0x29, 0x4D, 0x99, 0x9B, 0x4C, 0x86, 0x67, 0x59, 0x82};
+    static const uint8_t keyed_empty[4] = {0x48, 0xa8, 0x99, 0x7d};
+    char line[8192], keyhex[256], datahex[4096], dighex[256];
+    uint8_t key[64], data[2048], want[64], got[64];
+    int count = 0;
+    unsigned size;
+    FILE *f;
+    fc_blake2s(got, 32, NULL, 0, (const uint8_t *)"abc", 3);
+    CHECK(memcmp(got, abc_digest, 32) == 0, "BLAKE2s-256(\"abc\") of RFC 7693");
+    {
+        uint8_t k[32];
+        unsigned i;
+        for (i = 0; i < 32; i++) {
+            k[i] = (uint8_t)i;
+        }
+        fc_blake2s(got, 32, k, 32, NULL, 0);
+        CHECK(memcmp(got, keyed_empty, 4) == 0, "keyed BLAKE2s of the empty message");
+    }
+    f = open_vectors("blake2s.txt");
+    if (!f) {
+        return;
+    }
+    while (next_line(f, line, sizeof line)) {
+        size_t nk, nd, nw;
+        if (sscanf(line, "%255s %u %4095s %255s", keyhex, &size, datahex, dighex) != 4) {
+            CHECK(0, "bad blake2s line: %.60s", line);
+            continue;
+        }
+        nk = unhex(keyhex, key, sizeof key);
+        nd = unhex(datahex, data, sizeof data);
+        nw = unhex(dighex, want, sizeof want);
+        memset(got, 0, sizeof got);
+        fc_blake2s(got, size, key, nk, data, nd);
+        CHECK(nw == size && memcmp(got, want, size) == 0, "blake2s key %zu data %zu size %u", nk, nd, size);
+        if (nk == FC_KEY_LEN && size == FC_MAC_LEN && nd > 0) { /* the prepared key gives the same MAC */
+            fc_mac_key mk;
+            fc_mac_key_init(&mk, key, nk);
+            fc_mac(&mk, data, nd, got);
+            CHECK(memcmp(got, want, FC_MAC_LEN) == 0, "fc_mac data %zu", nd);
+        }
+        count++;
+    }
+    fclose(f);
+    CHECK(count >= 12, "blake2s.txt has %d vectors", count);
+    {
+        uint8_t a[8] = {1, 2, 3, 4, 5, 6, 7, 8}, b[8] = {1, 2, 3, 4, 5, 6, 7, 8};
+        CHECK(fc_equal_ct(a, b, 8) == 1, "equal");
+        b[7] ^= 0x80;
+        CHECK(fc_equal_ct(a, b, 8) == 0, "last bit differs");
+        b[7] ^= 0x80;
+        b[0] ^= 1;
+        CHECK(fc_equal_ct(a, b, 8) == 0, "first bit differs");
+    }
+    {
+        fc_mac_key mk;
+        CHECK(fc_mac_key_init(&mk, test_key, 16) == -1 && !mk.set, "a short key refused");
+    }
 }
 
 static void test_beat_vectors(void)
@@ -371,7 +522,7 @@ static void test_beat_vectors(void)
 static void test_limit_vectors(void)
 {
     char line[256], name[64];
-    unsigned long value;
+    unsigned long value, fingerprint = 0;
     fc_limits l = paper_limits(), read;
     int count = 0;
     FILE *f = open_vectors("limits.txt");
@@ -384,6 +535,10 @@ static void test_limit_vectors(void)
             continue;
         }
         count++;
+        if (strcmp(name, "fingerprint") == 0) {
+            fingerprint = value;
+            continue;
+        }
 #define FIELD(x, type)                 \
     if (strcmp(name, #x) == 0) {       \
         read.x = (type)value;          \
@@ -397,7 +552,9 @@ static void test_limit_vectors(void)
         CHECK(0, "unknown limit %s", name);
     }
     fclose(f);
-    CHECK(count == 12, "limits.txt has %d entries", count);
+    CHECK(count == 13, "limits.txt has %d entries", count);
+    CHECK(fingerprint == fc_limits_fingerprint(&l), "the fingerprint of limits.txt: %lu vs %lu", fingerprint,
+          (unsigned long)fc_limits_fingerprint(&l));
     CHECK(memcmp(&read, &l, sizeof l) == 0, "limits.txt equals the paper robot's limits used here");
     CHECK(fc_limits_check(&l) == 0, "paper limits pass the check");
 }
@@ -497,6 +654,64 @@ static void test_ordering(void)
         CHECK(send(&c, command(200, 100, 1000, 1000, 10000)) == 0, "epoch 200 still retired");
         CHECK(send(&c, command(100, 100, 1000, 1000, 10000)) == 1, "the oldest epoch fell off the list");
     }
+}
+
+static void test_authenticated_mode(void)
+{
+    fc_limits lim = paper_limits();
+    fc_core c;
+    fc_mac_key other;
+    uint8_t other_key[FC_KEY_LEN], out[FC_STATUS_OUT_MAX], raws[4][FC_MAX_RAW_LEN], mac[FC_MAC_LEN];
+    long lens[4];
+    size_t len;
+    int k, nf;
+    unsigned i;
+    fc_command first = command(1000, 0, 3000, 3000, 10000);
+    for (i = 0; i < FC_KEY_LEN; i++) {
+        other_key[i] = (uint8_t)(i + 1u);
+    }
+    fc_mac_key_init(&other, other_key, sizeof other_key);
+    fc_core_init(&c, &lim);
+    CHECK(fc_core_set_key(&c, test_key, 7) == -1, "a key of the wrong length refused");
+    CHECK(fc_core_set_key(&c, test_key, sizeof test_key) == 0, "key set");
+    fc_core_status_frame(&c, out, sizeof out); /* the boot status: nothing due after it */
+    CHECK(!fc_core_status_due(&c), "no status due");
+    CHECK(send(&c, first) == 0 && c.dec.stats.missing_mac == 1 && !c.have_session, "a plain frame refused");
+    CHECK(send_signed(&c, first, &other) == 0 && c.dec.stats.bad_mac == 1, "another key's MAC refused");
+    CHECK(send_signed(&c, first, &test_mac_key) == 1 && c.epoch == 1000, "a signed frame obeyed");
+    CHECK(fc_core_status_due(&c), "a new session is answered at once");
+    len = fc_core_status_frame(&c, out, sizeof out);
+    nf = split_frames(out, len, raws, lens, 4);
+    CHECK(nf == 2 && lens[0] == (long)(FC_STATUS_RAW_LEN + FC_MAC_LEN) && lens[1] == (long)(FC_LIMITS_RAW_LEN + FC_MAC_LEN),
+          "an authenticated status and limits frame (%d frames)", nf);
+    if (nf == 2) {
+        CHECK(raws[0][1] == (FC_TYPE_STATUS | FC_TYPE_AUTH) && raws[1][1] == (FC_TYPE_LIMITS | FC_TYPE_AUTH), "types");
+        for (k = 0; k < 2; k++) {
+            size_t body = (size_t)lens[k] - FC_CRC_LEN - FC_MAC_LEN;
+            fc_mac(&test_mac_key, raws[k], body, mac);
+            CHECK(memcmp(mac, raws[k] + body, FC_MAC_LEN) == 0 && fc_crc16(0xFFFFu, raws[k], (size_t)lens[k]) == 0,
+                  "frame %d: MAC and CRC", k);
+        }
+        CHECK(get32(raws[0] + 2) == 1000u && get32(raws[0] + FC_HEADER_LEN + 25) == fc_limits_fingerprint(&lim),
+              "the status echoes the epoch and carries the fingerprint");
+        CHECK(get16(raws[0] + FC_HEADER_LEN + 23) == 2, "auth failures in the status: %u", get16(raws[0] + FC_HEADER_LEN + 23));
+    }
+    /* replays and earlier epochs are stale; only an epoch ahead starts a session */
+    CHECK(send_signed(&c, first, &test_mac_key) == 0 && c.stats.stale == 1, "the same frame again: stale");
+    CHECK(send_signed(&c, command(999, 5, 1000, 1000, 10000), &test_mac_key) == 0 && c.stats.stale == 2,
+          "an epoch behind: stale");
+    CHECK(send_signed(&c, command(1000u + 0x80000000ul, 0, 1000, 1000, 10000), &test_mac_key) == 0
+              && c.stats.stale == 3,
+          "half the epoch space ahead counts as behind");
+    CHECK(send_signed(&c, command(1001, 0, 1000, 1000, 10000), &test_mac_key) == 1 && c.epoch == 1001,
+          "an epoch ahead: a new session");
+    CHECK(send_signed(&c, command(1000, 9, 1000, 1000, 10000), &test_mac_key) == 0 && c.epoch == 1001,
+          "the previous session's later frame: stale");
+    CHECK(send_signed(&c, command(0xFFFFFFF0ul, 0, 1000, 1000, 10000), &test_mac_key) == 0, "far behind, wrapped");
+    /* a plain robot refuses authenticated frames (it has no key to check them) */
+    fc_core_init(&c, &lim);
+    CHECK(send_signed(&c, first, &test_mac_key) == 0 && c.dec.stats.unkeyed_mac == 1, "no key: refused, counted");
+    CHECK(send(&c, first) == 1 && fc_core_status_due(&c), "a plain session, answered at once");
 }
 
 static void test_limits(void)
@@ -627,19 +842,25 @@ static void test_status_schedule(void)
 {
     fc_limits lim = paper_limits();
     fc_core c;
-    uint8_t out[FC_MAX_WIRE_LEN], raw[FC_MAX_RAW_LEN];
+    uint8_t out[FC_STATUS_OUT_MAX], raw[FC_MAX_RAW_LEN];
     int i, frames = 0;
     long n;
     size_t len;
     fc_core_init(&c, &lim);
     CHECK(fc_core_status_due(&c), "first status due at start");
     len = fc_core_status_frame(&c, out, sizeof out);
-    CHECK(len == FC_STATUS_RAW_LEN + 3 && out[0] == 0 && out[len - 1] == 0, "status frame %zu bytes", len);
-    n = fc_cobs_decode(out + 1, len - 2, raw, sizeof raw);
+    /* the first status frame (seq 0) and the limits frame after it */
+    CHECK(len == FC_STATUS_RAW_LEN + 3 + FC_LIMITS_RAW_LEN + 3 && out[0] == 0 && out[len - 1] == 0,
+          "status and limits frames %zu bytes", len);
+    n = fc_cobs_decode(out + 1, FC_STATUS_RAW_LEN + 1, raw, sizeof raw);
     CHECK(n == (long)FC_STATUS_RAW_LEN && raw[0] == 2 && raw[1] == FC_TYPE_STATUS, "status decodes");
     CHECK(fc_crc16(0xFFFFu, raw, (size_t)n) == 0, "status CRC (residue 0 over data and CRC)");
     CHECK(raw[FC_HEADER_LEN + 7] == 0xFF && raw[FC_HEADER_LEN + 8] == 0xFF, "supply absent = 0xFFFF");
     CHECK(fc_core_status_frame(&c, out, 10) == 0, "too small a buffer refused");
+    CHECK(fc_core_status_frame(&c, out, FC_MAX_WIRE_LEN + 5) == FC_STATUS_RAW_LEN + 3 && c.status_seq == 2,
+          "seq 1: no limits frame");
+    c.status_seq = 1;
+    c.status_timer_us = 0;
     for (i = 0; i < 500; i++) { /* 10 s in 20 ms ticks */
         fc_core_tick(&c, 20000);
         if (fc_core_status_due(&c)) {
@@ -664,7 +885,9 @@ int main(int argc, char **argv)
         vector_dir = argv[1];
     }
     CHECK(fc_core_size() == sizeof(fc_core), "size");
+    read_test_key();
     test_crc_vectors();
+    test_blake2s_vectors();
     test_cobs_vectors();
     test_frame_vectors();
     test_status_vectors();
@@ -672,6 +895,7 @@ int main(int argc, char **argv)
     test_limit_vectors();
     test_embedded_stop_and_lost_crc_byte();
     test_ordering();
+    test_authenticated_mode();
     test_limits();
     test_watchdog();
     test_generator_and_rate_limit();

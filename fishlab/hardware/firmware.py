@@ -22,7 +22,11 @@ What the robot does (both cores):
   dropped, commands beyond the robot's limits (:class:`~fishlab.hardware.link.RobotLimits`,
   wire counts from ``data/robot.toml``) are refused and counted;
 * ordering: sequence numbers must advance within a session epoch; a new epoch is a new host
-  session (accepted, nothing counted lost); frames of the last 4 retired epochs are ignored;
+  session (accepted, nothing counted lost, a status frame and the limits frame sent at once);
+  frames of the last 4 retired epochs are ignored (authenticated mode: a new epoch must be ahead
+  of the current one);
+* authenticated mode (``key=``, the link key provisioned at build time): only host frames with
+  a valid MAC are taken (the others counted), status and limits frames carry a MAC;
 * a command takes effect on receipt, its beat (eq. 9) starting at phase 0; a stop puts both
   fins to neutral (the bias);
 * watchdog: no command obeyed for ``watchdog_us`` (1.5 s) puts the fins to neutral;
@@ -30,11 +34,12 @@ What the robot does (both cores):
   0.17 s/60 deg at 4.8 V: the slower end of its supply range, see ``firmware/core/fishcore.h``)
   and mapped to a pulse width of :data:`SERVO_CENTER_US` +- :data:`SERVO_US_PER_RAD` per rad
   around the neutral angle (the left servo mirrored), clamped to 750..2250 us;
-* status frames every 0.25 s of ticks (4 Hz).
+* status frames every 0.25 s of ticks (4 Hz), a limits frame after every fourth (1 Hz).
 
 ``python -m fishlab.hardware.firmware --write-vectors`` writes ``firmware/test_vectors/`` and
 ``firmware/port/robot_limits.h`` (checked against a fresh generation by the tests and read by
-the C tests).
+the C tests); ``--new-key PATH`` writes a fresh link key outside the repository and
+``--key-header KEYFILE HEADER`` the C header that provisions it into a firmware build.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import glob
+import hashlib
 import importlib.machinery
 import math
 import os
@@ -55,6 +61,9 @@ import numpy as np
 
 from fishlab.fins import fin_angle
 from fishlab.hardware.link import (
+    KEY_LEN,
+    LIMITS_EVERY,
+    TYPE_AUTH,
     TYPE_COMMAND,
     TYPE_STATUS,
     TYPE_STOP,
@@ -64,11 +73,16 @@ from fishlab.hardware.link import (
     FrameDecoder,
     RobotLimits,
     Status,
+    _check_key,
     cobs_encode,
     command_from_counts,
     crc16_ccitt_false,
     encode_command,
+    encode_limits,
     encode_status,
+    frame_mac,
+    load_key,
+    new_key_file,
     stop_command,
 )
 from fishlab.params import FinBeat, RobotParams
@@ -167,6 +181,8 @@ class FirmwareModel:
         Instead of ``robot``: the limits in wire counts.
     watchdog_timeout : float
         s without an obeyed command before the fins go neutral (1.5 s).
+    key : bytes, optional
+        The link key (:data:`~fishlab.hardware.link.KEY_LEN` bytes): the authenticated mode.
     """
 
     core = "python"
@@ -176,10 +192,13 @@ class FirmwareModel:
         robot: RobotParams | None = None,
         limits: RobotLimits | None = None,
         watchdog_timeout: float = 1.5,
+        key: bytes | None = None,
     ):
         self.limits = _limits_for(robot, limits, watchdog_timeout)
         _check_limits(self.limits)
-        self.decoder = FrameDecoder(statuses=False)
+        self.key = _check_key(key)
+        self.decoder = FrameDecoder(statuses=False, key=self.key)
+        self._limits_due = False
         self._neutral = self.limits.neutral * 1e-4
         self._have_session = False
         self._epoch = 0
@@ -225,11 +244,17 @@ class FirmwareModel:
             obeyed.append(cmd)
         return obeyed
 
+    def _adopt(self, cmd: Command) -> None:
+        """A new host session: numbering afresh; a status frame (with the limits frame) due now."""
+        self._have_session, self._epoch, self._last_seq = True, cmd.epoch, cmd.seq
+        self._counters["sessions"] += 1
+        self._status_timer_us = self.limits.status_period_us
+        self._limits_due = True
+
     def _in_order(self, cmd: Command) -> bool:
         c = self._counters
         if not self._have_session:
-            self._have_session, self._epoch, self._last_seq = True, cmd.epoch, cmd.seq
-            c["sessions"] += 1
+            self._adopt(cmd)
             return True
         if cmd.epoch == self._epoch:
             d = (cmd.seq - self._last_seq) & 0xFFFF
@@ -239,12 +264,15 @@ class FirmwareModel:
             c["lost"] += d - 1
             self._last_seq = cmd.seq
             return True
-        if cmd.epoch in self._retired:
+        if self.key is not None:
+            if (cmd.epoch - self._epoch) & _U32 >= 0x80000000:  # authenticated: only ahead
+                c["stale"] += 1
+                return False
+        elif cmd.epoch in self._retired:
             c["stale"] += 1
             return False
         self._retired = [self._epoch, *self._retired][:_RETIRED_EPOCHS]
-        self._epoch, self._last_seq = cmd.epoch, cmd.seq
-        c["sessions"] += 1
+        self._adopt(cmd)
         return True
 
     def _go_neutral(self, state: int) -> None:
@@ -336,17 +364,23 @@ class FirmwareModel:
             since_valid_us=self._since_valid_us,
             uptime_ms=(self._uptime_us // 1000) & _U32,
             supply_mv=self._supply_mv,
-            decoder=(st.bytes_in, st.frames, st.crc_errors, st.malformed, st.invalid, st.discarded_bytes),
+            decoder=tuple(getattr(st, k) for k in _DECODER_FIELDS),
             counters=self._counters,
+            authenticated=self.key is not None,
+            fingerprint=self.limits.fingerprint,
         )
 
     def status_frame(self) -> bytes:
-        """Build the status frame now (and restart the status timer), as the robot sends it."""
+        """Build the status frame now, followed by the limits frame when one is due (every
+        fourth, and after a new session), and restart the status timer, as the robot sends it."""
         s = self.status()
         remaining = 0
         if self._watchdog == _WD_ARMED and self._since_valid_us < self.limits.watchdog_us:
             remaining = min(0xFFFF, -(-(self.limits.watchdog_us - self._since_valid_us) // 1000))
-        frame = encode_status(_status_record(s, remaining))
+        frame = encode_status(_status_record(s, remaining), self.key)
+        if self._limits_due or self._status_seq % LIMITS_EVERY == 0:
+            frame += encode_limits(self.limits, self._epoch, self._status_seq, self.key)
+            self._limits_due = False
         self._status_seq = (self._status_seq + 1) & 0xFFFF
         period = self.limits.status_period_us
         if self._status_timer_us >= period:
@@ -374,6 +408,8 @@ def _status_record(s: dict, remaining_ms: int) -> Status:
         rejected=(s["rejected"] + s["invalid"]) & 0xFFFF,
         stale=s["stale"] & 0xFFFF,
         lost=s["lost"] & 0xFFFF,
+        auth_failures=(s["bad_mac"] + s["missing_mac"] + s["unkeyed_mac"]) & 0xFFFF,
+        fingerprint=s["fingerprint"],
     )
 
 
@@ -392,18 +428,21 @@ def _status_dict(
     supply_mv,
     decoder,
     counters,
+    authenticated,
+    fingerprint,
 ) -> dict:
     """The ``status()`` dict of both cores.
 
     Keys: ``epoch``, ``last_seq``, ``status_seq``, ``session`` (bool), ``fin_state``
     (``"neutral"``, ``"beating"``, ``"stopped"``, ``"watchdog"``), ``watchdog`` (``"disarmed"``,
     ``"armed"``, ``"tripped"``), ``rate_limited`` ``(right, left)``, ``beat_time`` and
-    ``since_valid`` in s, ``uptime`` in s (ms resolution), ``supply_voltage`` in V or None, and
+    ``since_valid`` in s, ``uptime`` in s (ms resolution), ``supply_voltage`` in V or None,
+    ``authenticated`` (bool: a link key is set), ``fingerprint`` (the limits fingerprint), and
     the counters ``bytes_in``, ``frames``, ``crc_errors``, ``malformed``, ``invalid``,
-    ``discarded_bytes``, ``accepted``, ``rejected``, ``stale``, ``lost``, ``sessions``,
-    ``watchdog_trips``.
+    ``discarded_bytes``, ``bad_mac``, ``missing_mac``, ``unkeyed_mac``, ``auth_failures`` (their
+    sum), ``accepted``, ``rejected``, ``stale``, ``lost``, ``sessions``, ``watchdog_trips``.
     """
-    keys = ("bytes_in", "frames", "crc_errors", "malformed", "invalid", "discarded_bytes")
+    keys = _DECODER_FIELDS
     out = {
         "epoch": int(epoch),
         "last_seq": int(last_seq),
@@ -416,8 +455,11 @@ def _status_dict(
         "since_valid": since_valid_us * 1e-6,
         "uptime": uptime_ms / 1000,
         "supply_voltage": None if supply_mv == 0xFFFF else supply_mv / 1000,
+        "authenticated": bool(authenticated),
+        "fingerprint": int(fingerprint) & _U32,
     }
     out.update({k: int(v) & _U32 for k, v in zip(keys, decoder, strict=True)})
+    out["auth_failures"] = (out["bad_mac"] + out["missing_mac"] + out["unkeyed_mac"]) & _U32
     out.update({k: int(v) & _U32 for k, v in counters.items()})
     return out
 
@@ -435,7 +477,7 @@ class _CCommand(ctypes.Structure):
         ("epoch", ctypes.c_uint32),
         ("seq", ctypes.c_uint16),
         ("type", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8),
+        ("authenticated", ctypes.c_uint8),
         ("amp_right", ctypes.c_uint16),
         ("amp_left", ctypes.c_uint16),
         ("zeta", ctypes.c_uint16),
@@ -470,12 +512,17 @@ _STATUS_FIELDS = (
     "malformed",
     "invalid",
     "discarded_bytes",
+    "bad_mac",
+    "missing_mac",
+    "unkeyed_mac",
     "accepted",
     "rejected",
     "stale",
     "lost",
     "sessions",
     "watchdog_trips",
+    "authenticated",
+    "fingerprint",
 )
 
 
@@ -483,7 +530,8 @@ class _CStatus(ctypes.Structure):
     _fields_ = [(name, ctypes.c_uint32) for name in _STATUS_FIELDS]
 
 
-_DECODER_FIELDS = ("bytes_in", "frames", "crc_errors", "malformed", "invalid", "discarded_bytes")
+_DECODER_FIELDS = ("bytes_in", "frames", "crc_errors", "malformed", "invalid", "discarded_bytes", "bad_mac",
+                   "missing_mac", "unkeyed_mac")  # fmt: skip
 
 
 class _CDecoderStats(ctypes.Structure):
@@ -549,6 +597,10 @@ def load_library(path: str | os.PathLike | None = None) -> ctypes.CDLL:
         ("fc_core_pulse_q4", ctypes.c_uint16, [vp, ctypes.c_int]),
         ("fc_core_set_supply", None, [vp, ctypes.c_uint16]),
         ("fc_crc16", ctypes.c_uint16, [ctypes.c_uint16, u8p, sz]),
+        ("fc_core_set_key", ctypes.c_int, [vp, u8p, sz]),
+        ("fc_decoder_set_key", ctypes.c_int, [vp, u8p, sz]),
+        ("fc_blake2s", None, [u8p, sz, u8p, sz, u8p, sz]),
+        ("fc_limits_fingerprint", ctypes.c_uint32, [ctypes.POINTER(_CLimits)]),
     ]:
         try:
             fn = getattr(lib, name)
@@ -596,8 +648,9 @@ class FirmwareCore:
 
     Parameters
     ----------
-    robot, limits, watchdog_timeout
-        As :class:`FirmwareModel` (the limits go to ``fc_core_init`` in a ``fc_limits``).
+    robot, limits, watchdog_timeout, key
+        As :class:`FirmwareModel` (the limits go to ``fc_core_init`` in a ``fc_limits``, the key
+        to ``fc_core_set_key``).
     library : path, optional
         The shared library (default :func:`library_path`).
 
@@ -615,15 +668,19 @@ class FirmwareCore:
         limits: RobotLimits | None = None,
         watchdog_timeout: float = 1.5,
         library=None,
+        key: bytes | None = None,
     ):
         self._lib = load_library(library)
         self.limits = _limits_for(robot, limits, watchdog_timeout)
         _check_limits(self.limits)
+        self.key = _check_key(key)
         self._core = ctypes.create_string_buffer(self._lib.fc_core_size())
         lim = _CLimits(**{name: getattr(self.limits, name) for name in RobotLimits.FIELDS})
         rc = self._lib.fc_core_init(self._core, ctypes.byref(lim))
         if rc != 0:
             raise ValueError(f"fc_core_init refused the limits (code {rc}): {self.limits}")
+        if self.key is not None and self._lib.fc_core_set_key(self._core, _bytes_arg(self.key), KEY_LEN) != 0:
+            raise ValueError("fc_core_set_key refused the key")
 
     def __repr__(self) -> str:
         s = self.status()
@@ -660,9 +717,10 @@ class FirmwareCore:
         return self.status_frame() if self._lib.fc_core_status_due(self._core) else b""
 
     def status_frame(self) -> bytes:
-        """Build the status frame now (and restart the status timer)."""
-        out = (ctypes.c_uint8 * 64)()
-        n = self._lib.fc_core_status_frame(self._core, out, 64)
+        """Build the status frame now, with the limits frame when due (and restart the status
+        timer)."""
+        out = (ctypes.c_uint8 * 128)()
+        n = self._lib.fc_core_status_frame(self._core, out, 128)
         return bytes(out[:n])
 
     def servo_angles(self) -> tuple[float, float]:
@@ -707,17 +765,23 @@ class FirmwareCore:
             counters={
                 k: g[k] for k in ("accepted", "rejected", "stale", "lost", "sessions", "watchdog_trips")
             },
+            authenticated=g["authenticated"],
+            fingerprint=g["fingerprint"],
         )
 
 
 class CFrameDecoder:
     """The C core's frame decoder alone (``fc_decoder``), for differential tests against
-    ``FrameDecoder(statuses=False)``: ``feed(data) -> list[Command]`` and :attr:`stats`."""
+    ``FrameDecoder(statuses=False)``: ``feed(data) -> list[Command]`` and :attr:`stats`; with
+    ``key`` in the authenticated mode."""
 
-    def __init__(self, library=None):
+    def __init__(self, library=None, key: bytes | None = None):
         self._lib = load_library(library)
         self._dec = ctypes.create_string_buffer(self._lib.fc_decoder_size())
         self._lib.fc_decoder_init(self._dec)
+        key = _check_key(key)
+        if key is not None and self._lib.fc_decoder_set_key(self._dec, _bytes_arg(key), KEY_LEN) != 0:
+            raise ValueError("fc_decoder_set_key refused the key")
 
     def feed(self, data: bytes) -> list[Command]:
         """Decode ``data``; returns the host frames completed by it."""
@@ -737,14 +801,31 @@ class CFrameDecoder:
         return DecoderStats(**{k: int(getattr(s, k)) for k in _DECODER_FIELDS})
 
 
-def make_core(core: str = "auto", robot: RobotParams | None = None, watchdog_timeout: float = 1.5):
+def make_core(core: str = "auto", robot: RobotParams | None = None, watchdog_timeout: float = 1.5,
+              key: bytes | None = None):  # fmt: skip
     """A robot core: ``"c"`` (:class:`FirmwareCore`, raises :class:`FirmwareUnavailableError` when
-    not built), ``"python"`` (:class:`FirmwareModel`) or ``"auto"`` (C when built)."""
+    not built), ``"python"`` (:class:`FirmwareModel`) or ``"auto"`` (C when built); with ``key``
+    in the authenticated mode."""
     if core not in ("auto", "c", "python"):
         raise ValueError(f"core = {core!r} must be 'auto', 'c' or 'python'")
     if core == "python" or (core == "auto" and not core_available()):
-        return FirmwareModel(robot, watchdog_timeout=watchdog_timeout)
-    return FirmwareCore(robot, watchdog_timeout=watchdog_timeout)
+        return FirmwareModel(robot, watchdog_timeout=watchdog_timeout, key=key)
+    return FirmwareCore(robot, watchdog_timeout=watchdog_timeout, key=key)
+
+
+def c_blake2s(data: bytes, key: bytes = b"", digest_size: int = 32, library=None) -> bytes:
+    """The C core's BLAKE2s (``fc_blake2s``), for tests against :mod:`hashlib`."""
+    lib = load_library(library)
+    out = (ctypes.c_uint8 * digest_size)()
+    lib.fc_blake2s(out, digest_size, _bytes_arg(key), len(key), _bytes_arg(data), len(data))
+    return bytes(out)
+
+
+def c_limits_fingerprint(limits: RobotLimits, library=None) -> int:
+    """The C core's ``fc_limits_fingerprint``, for tests against :attr:`RobotLimits.fingerprint`."""
+    lib = load_library(library)
+    lim = _CLimits(**{name: getattr(limits, name) for name in RobotLimits.FIELDS})
+    return int(lib.fc_limits_fingerprint(ctypes.byref(lim)))
 
 
 def build_library(dest: str | os.PathLike | None = None, compiler: str | None = None) -> Path:
@@ -783,12 +864,23 @@ def build_library(dest: str | os.PathLike | None = None, compiler: str | None = 
 
 
 # --- shared test vectors -------------------------------------------------------------------
+#: The link key of the shared test vectors and tests (the BLAKE2 reference test key 00 01 .. 1f):
+#: public, never a robot's key.
+TEST_KEY = bytes(range(KEY_LEN))
+
+
 def _hex(b: bytes) -> str:
     return b.hex() if b else "-"
 
 
-def _raw_frame(mtype: int, epoch: int, seq: int, payload: bytes, version: int = VERSION, crc=None) -> bytes:
+def _raw_frame(mtype: int, epoch: int, seq: int, payload: bytes, version: int = VERSION, crc=None,
+               key: bytes | None = None, mac: bytes | None = None) -> bytes:  # fmt: skip
+    """A raw frame; with ``key`` (or an explicit ``mac``) authenticated: type bit, MAC, CRC."""
+    if key is not None or mac is not None:
+        mtype |= TYPE_AUTH
     raw = bytes((version, mtype)) + epoch.to_bytes(4, "big") + seq.to_bytes(2, "big") + payload
+    if key is not None or mac is not None:
+        raw += frame_mac(key, raw) if mac is None else mac
     crc = crc16_ccitt_false(raw) if crc is None else crc
     return raw + crc.to_bytes(2, "big")
 
@@ -908,20 +1000,78 @@ def generate_vectors() -> dict[str, str]:
         ("invalid", wire(_raw_frame(TYPE_COMMAND, 5, 13, _payload((0, 8000, 10000, 23416, 1000))))),
     ]
     lines += [f"reject {counter} {h}" for counter, h in rejects]
+    # authenticated frames (TEST_KEY): good ones both sides encode and decode with the key ...
+    lines.append("# aframe <type> <epoch> <seq> <amp_right> <amp_left> <zeta> <bias> <period> <wire hex>: "
+                 "authenticated with test_vectors/key.txt")  # fmt: skip
+    for c in good[:3] + good[5:7] + good[8:10]:
+        q = c.quantised()
+        mtype = TYPE_STOP if q.stop else TYPE_COMMAND
+        lines.append(f"aframe {mtype} {q.epoch} {q.seq} " + " ".join(map(str, q.counts()))
+                     + f" {encode_command(q, key=TEST_KEY).hex()}")  # fmt: skip
+    # ... and the ones a decoder with the key (areject) or without one (reject) refuses
+    signed = _raw_frame(TYPE_COMMAND, 5, 20, ok, key=TEST_KEY)
+    forged_mac = bytes(b ^ 0xA5 for b in signed[18:26])
+    flipped = bytearray(signed)
+    flipped[9] ^= 0x01  # a payload bit flipped and the CRC made right: only the MAC can tell
+    flipped = bytes(flipped[:-2]) + crc16_ccitt_false(bytes(flipped[:-2])).to_bytes(2, "big")
+    other_key = bytes(range(1, KEY_LEN + 1))
+    arejects = [
+        ("bad_mac", wire(_raw_frame(TYPE_COMMAND, 5, 21, ok, mac=forged_mac))),  # a forged MAC
+        ("bad_mac", wire(flipped)),
+        ("bad_mac", wire(_raw_frame(TYPE_COMMAND, 5, 22, ok, key=other_key))),  # another robot's key
+        ("bad_mac", wire(_raw_frame(TYPE_STOP, 5, 23, b"", mac=bytes(8)))),
+        ("missing_mac", wire(_raw_frame(TYPE_COMMAND, 5, 24, ok))),  # a plain frame
+        ("missing_mac", wire(_raw_frame(TYPE_STOP, 5, 25, b""))),
+        ("malformed", wire(_raw_frame(TYPE_COMMAND, 5, 26, ok, mac=signed[18:22]))),  # the MAC cut short
+        ("malformed", wire(_raw_frame(TYPE_COMMAND, 5, 27, ok + signed[18:26]))),  # a MAC, no type bit
+        ("crc_errors", wire(signed[:-2] + b"\x12\x34")),
+        ("invalid", wire(_raw_frame(TYPE_COMMAND, 5, 28, _payload((15708, 0, 10000, 20000, 1000)),
+                                    key=TEST_KEY))),
+    ]  # fmt: skip
+    lines.append("# areject <counter> <wire hex>: a fresh robot decoder with the test key returns nothing, "
+                 "counts it once")  # fmt: skip
+    lines += [f"areject {counter} {h}" for counter, h in arejects]
+    lines += [f"reject unkeyed_mac {wire(signed)}",
+              f"reject unkeyed_mac {wire(_raw_frame(TYPE_STOP, 5, 29, b'', key=TEST_KEY))}"]  # fmt: skip
     files["test_vectors/frames.txt"] = "\n".join(lines) + "\n"
 
-    # status frames
+    # BLAKE2s (RFC 7693): C's fc_blake2s against hashlib
+    lines = [head + "# <key hex or -> <digest bytes> <data hex or -> <digest hex> (hashlib.blake2s)"]
+    for key, size, data in [
+        (b"", 32, b"abc"),  # RFC 7693, appendix B
+        (TEST_KEY, 32, b""), (TEST_KEY, 32, b"\x00"),  # the BLAKE2 reference's keyed test values
+        (TEST_KEY, 8, signed[:18]),  # a command frame's MAC
+        (b"", 4, RobotLimits.from_robot(robot).payload()[:20]),  # the limits fingerprint
+        *[(TEST_KEY, 8, bytes(n % 256 for n in range(m))) for m in (1, 47, 63, 64, 65, 128, 129, 300)],
+        *[(rng.bytes(k), d, rng.bytes(m))
+          for k, d, m in ((1, 1, 5), (16, 16, 70), (31, 20, 200), (32, 32, 64))],
+    ]:  # fmt: skip
+        digest = hashlib.blake2s(data, key=key, digest_size=size).digest()
+        lines.append(f"{_hex(key)} {size} {_hex(data)} {digest.hex()}")
+    files["test_vectors/blake2s.txt"] = "\n".join(lines) + "\n"
+    files["test_vectors/key.txt"] = (head + "# the test key of the authenticated vectors (public; never a "
+                                     "robot's key)\n" + TEST_KEY.hex() + "\n")  # fmt: skip
+
+    # status frames (a limits frame after every fourth: sequence numbers divisible by 4)
     lines = [
-        head + "# status <epoch> <seq> <last_seq> <fin_state> <watchdog> <flags> <watchdog_left_ms> "
-        "<supply_mv> <uptime_ms> <accepted> <bad> <rejected> <stale> <lost> <wire hex>"
-    ]
+        head + "# status <plain|auth> <epoch> <seq> <last_seq> <fin_state> <watchdog> <flags> "
+        "<watchdog_left_ms> <supply_mv> <uptime_ms> <accepted> <bad> <rejected> <stale> <lost> "
+        "<auth_failures> <fingerprint> <wire hex>",
+        "# (the wire bytes of fc_core_status_frame: the status frame, then the limits frame of "
+        "test_vectors/limits.txt when the sequence number is divisible by 4; auth: with the test key)",
+    ]  # fmt: skip
+    fp = RobotLimits.from_robot(robot).fingerprint
     statuses = [
-        (0, 0, 0, 0, 0, 0, 0, 0xFFFF, 0, 0, 0, 0, 0, 0),
-        (0xDEADBEEF, 17, 4242, 1, 1, 1, 1499, 0xFFFF, 123456, 4243, 3, 1, 2, 5),
-        (0xFFFFFFFF, 65535, 65535, 3, 2, 7, 0, 7400, 0xFFFFFFFF, 65535, 65535, 65535, 65535, 65535),
-        (0x00000001, 256, 0, 2, 0, 1, 0, 0, 1000, 1, 0, 0, 0, 0),
-    ]
-    for s in statuses:
+        ("plain", 0, 0, 0, 0, 0, 0, 0, 0xFFFF, 0, 0, 0, 0, 0, 0, 0, fp),
+        ("plain", 0xDEADBEEF, 17, 4242, 1, 1, 1, 1499, 0xFFFF, 123456, 4243, 3, 1, 2, 5, 6, fp),
+        ("plain", 0xFFFFFFFF, 65535, 65535, 3, 2, 7, 0, 7400, 0xFFFFFFFF, 65535, 65535, 65535, 65535, 65535,
+         65535, 0xFFFFFFFF),
+        ("plain", 0x00000001, 256, 0, 2, 0, 1, 0, 0, 1000, 1, 0, 0, 0, 0, 0, 0x01020304),
+        ("auth", 0x6A1B2C3D, 18, 77, 1, 1, 1, 900, 0xFFFF, 5000, 70, 0, 0, 0, 1, 2, fp),
+        ("auth", 0x6A1B2C3D, 20, 78, 2, 0, 1, 0, 0xFFFF, 5250, 71, 0, 0, 0, 1, 2, fp),
+    ]  # fmt: skip
+    lim = RobotLimits.from_robot(robot)
+    for mode, *s in statuses:
         rec = Status(
             epoch=s[0],
             seq=s[1],
@@ -937,8 +1087,14 @@ def generate_vectors() -> dict[str, str]:
             rejected=s[11],
             stale=s[12],
             lost=s[13],
+            auth_failures=s[14],
+            fingerprint=s[15],
         )
-        lines.append("status " + " ".join(map(str, s)) + f" {encode_status(rec).hex()}")
+        key = TEST_KEY if mode == "auth" else None
+        wire_bytes = encode_status(rec, key)
+        if s[1] % LIMITS_EVERY == 0:
+            wire_bytes += encode_limits(lim, s[0], s[1], key)
+        lines.append(f"status {mode} " + " ".join(map(str, s)) + f" {wire_bytes.hex()}")
     files["test_vectors/status.txt"] = "\n".join(lines) + "\n"
 
     # eq. (9) beat samples: fishlab.fins.fin_angle at given times
@@ -961,8 +1117,8 @@ def generate_vectors() -> dict[str, str]:
     files["test_vectors/beats.txt"] = "\n".join(lines) + "\n"
 
     # the robot's limits (data/robot.toml) for the C tests and the dsPIC build
-    lim = RobotLimits.from_robot(robot)
-    files["test_vectors/limits.txt"] = head + "".join(f"{n} {getattr(lim, n)}\n" for n in RobotLimits.FIELDS)
+    files["test_vectors/limits.txt"] = (head + "".join(f"{n} {getattr(lim, n)}\n" for n in RobotLimits.FIELDS)
+                                        + f"fingerprint {lim.fingerprint}\n")  # fmt: skip
     units = [
         "1e-4 rad",
         "1e-4",
@@ -985,7 +1141,10 @@ def generate_vectors() -> dict[str, str]:
         "/* Generated by `python -m fishlab.hardware.firmware --write-vectors` from data/robot.toml\n"
         " * (RobotLimits.from_robot); do not edit: tests check it equals a fresh generation. */\n"
         "#ifndef FISH_ROBOT_LIMITS_H\n#define FISH_ROBOT_LIMITS_H\n\n"
-        "#define FISH_ROBOT_LIMITS_INIT { \\\n" + body + "}\n\n#endif\n"
+        "#define FISH_ROBOT_LIMITS_INIT { \\\n" + body + "}\n\n"
+        "/* The limits fingerprint the status frames carry (fc_limits_fingerprint of the limits above;\n"
+        " * the core computes it at start-up, the port test checks the two agree). */\n"
+        f"#define FISH_ROBOT_FINGERPRINT {lim.fingerprint:#010x}ul\n\n#endif\n"
     )
     return files
 
@@ -1002,8 +1161,36 @@ def write_vectors(root: str | os.PathLike | None = None) -> list[Path]:
     return written
 
 
+def key_header(key_file, out) -> Path:
+    """Write the C header that provisions the link key in ``key_file`` (:func:`load_key`) into
+    a firmware build: ``#define FISH_LINK_KEY_INIT { 0x.., ... }`` (``firmware/README.md``:
+    build with ``-DFISH_AUTHENTICATED`` and this header's folder on the include path). The
+    header holds the key: ``out`` must lie outside the repository, and is written readable by
+    its owner only; an existing file is not overwritten."""
+    from fishlab.config import CHECKOUT, ParameterError
+
+    key = load_key(key_file)
+    out = Path(out).expanduser()
+    if CHECKOUT is not None and out.resolve().is_relative_to(CHECKOUT.resolve()):
+        raise ParameterError(f"{out}: the key header is never written inside the repository ({CHECKOUT})")
+    body = ", ".join(f"0x{b:02x}u" for b in key)
+    text = ("/* The robot's link key (generated by python -m fishlab.hardware.firmware --key-header from "
+            f"{Path(key_file).name}).\n * Secret: keep it outside the repository. */\n"
+            "#ifndef FISH_ROBOT_KEY_H\n#define FISH_ROBOT_KEY_H\n\n"
+            f"#define FISH_LINK_KEY_INIT {{ {body} }}\n\n#endif\n")  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise ParameterError(f"{out}: exists; not overwritten") from None
+    with os.fdopen(fd, "w", encoding="ascii") as fh:
+        fh.write(text)
+    return out
+
+
 def main(argv=None) -> int:
-    """``python -m fishlab.hardware.firmware``: write or check the shared test vectors."""
+    """``python -m fishlab.hardware.firmware``: write or check the shared test vectors; make a
+    link key and its C header."""
     parser = argparse.ArgumentParser(
         prog="python -m fishlab.hardware.firmware", description=__doc__.split("\n")[0]
     )
@@ -1014,8 +1201,25 @@ def main(argv=None) -> int:
         "--check-vectors", action="store_true", help="exit 1 unless the committed vectors are fresh"
     )
     parser.add_argument("--root", default=None, help="firmware folder (default: the repository's)")
+    parser.add_argument("--new-key", metavar="PATH", default=None,
+                        help="write a fresh random link key to PATH (outside the repository, mode 600)")
+    parser.add_argument("--key-header", nargs=2, metavar=("KEYFILE", "HEADER"), default=None,
+                        help="write the C header (FISH_LINK_KEY_INIT) provisioning KEYFILE's key into a "
+                        "firmware build; HEADER outside the repository")  # fmt: skip
     args = parser.parse_args(argv)
     root = Path(args.root) if args.root else FIRMWARE_DIR
+    if args.new_key or args.key_header:
+        from fishlab.config import ParameterError
+
+        try:
+            if args.new_key:
+                print(f"link key: {new_key_file(args.new_key)}")
+            if args.key_header:
+                print(f"key header: {key_header(*args.key_header)}")
+        except ParameterError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if args.write_vectors:
         for path in write_vectors(root):
             print(path)

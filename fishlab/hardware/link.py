@@ -109,11 +109,15 @@ from __future__ import annotations
 
 import atexit
 import binascii
+import hashlib
+import hmac
 import math
 import os
 import secrets
+import time
 import weakref
 from dataclasses import dataclass
+from pathlib import Path
 
 from fishlab.params import FinBeat, RobotParams
 
@@ -124,11 +128,18 @@ __all__ = [
     "TYPE_COMMAND",
     "TYPE_STOP",
     "TYPE_STATUS",
+    "TYPE_LIMITS",
+    "TYPE_AUTH",
+    "MAC_LEN",
+    "KEY_LEN",
     "COMMAND_FRAME_SIZE",
     "STOP_FRAME_SIZE",
     "STATUS_FRAME_SIZE",
+    "LIMITS_FRAME_SIZE",
     "MAX_ENCODED_FRAME",
+    "MAX_ENCODED_STATUS",
     "STATUS_PERIOD",
+    "LIMITS_EVERY",
     "AMPLITUDE_UNIT",
     "ZETA_UNIT",
     "BIAS_UNIT",
@@ -140,17 +151,27 @@ __all__ = [
     "cobs_decode",
     "cobs_encode",
     "crc16_ccitt_false",
+    "frame_mac",
     "Command",
     "RobotLimits",
+    "LimitsReport",
     "Status",
     "stop_command",
     "encode_command",
     "encode_command_v1",
+    "encode_limits",
     "encode_status",
     "DecoderStats",
     "FrameDecoder",
     "LinkError",
+    "RobotCheckError",
     "RobotLink",
+    "SessionStart",
+    "StatusMonitor",
+    "KEY_FILE_ENV",
+    "configured_key_file",
+    "load_key",
+    "new_key_file",
 ]
 
 VERSION = 0x02
@@ -160,19 +181,37 @@ START = 0xA5
 TYPE_COMMAND = 0x01
 TYPE_STOP = 0x02
 TYPE_STATUS = 0x81
+TYPE_LIMITS = 0x82
+#: Type bit of an authenticated frame (``0x41``, ``0x42``, ``0xC1``, ``0xC2``): the raw frame is
+#: header, payload, an 8-byte MAC over header and payload (:func:`frame_mac`), then the CRC.
+TYPE_AUTH = 0x40
+#: Bytes of the frame MAC (keyed BLAKE2s with an 8-byte digest).
+MAC_LEN = 8
+#: Bytes of a link key.
+KEY_LEN = 32
 #: Payload length fixed per message type (bytes).
-PAYLOAD_LENGTH = {TYPE_COMMAND: 10, TYPE_STOP: 0, TYPE_STATUS: 23}
+PAYLOAD_LENGTH = {TYPE_COMMAND: 10, TYPE_STOP: 0, TYPE_STATUS: 29, TYPE_LIMITS: 28}
 _HEADER = 8  # version, type, epoch (4), seq (2)
 _CRC = 2
 _RAW_LENGTH = {t: _HEADER + n + _CRC for t, n in PAYLOAD_LENGTH.items()}
-#: Wire sizes in bytes, delimiters included (COBS adds one byte to frames under 254 bytes).
+_RAW_LENGTH.update({t | TYPE_AUTH: n + MAC_LEN for t, n in list(_RAW_LENGTH.items())})
+_HOST_TYPES = frozenset((TYPE_COMMAND, TYPE_STOP))
+#: Wire sizes in bytes, delimiters included (COBS adds one byte to frames under 254 bytes); an
+#: authenticated frame is :data:`MAC_LEN` bytes longer.
 COMMAND_FRAME_SIZE = _RAW_LENGTH[TYPE_COMMAND] + 3
 STOP_FRAME_SIZE = _RAW_LENGTH[TYPE_STOP] + 3
 STATUS_FRAME_SIZE = _RAW_LENGTH[TYPE_STATUS] + 3
-#: Longest run of non-zero bytes a receiver keeps (the firmware's receive buffer).
+LIMITS_FRAME_SIZE = _RAW_LENGTH[TYPE_LIMITS] + 3
+#: Longest run of non-zero bytes the robot keeps (the firmware's receive buffer): the host's
+#: frames, authenticated ones included (29 bytes encoded), fit with margin.
 MAX_ENCODED_FRAME = 40
+#: Longest run of non-zero bytes the host keeps: an authenticated status frame (48 bytes encoded).
+MAX_ENCODED_STATUS = _RAW_LENGTH[TYPE_STATUS | TYPE_AUTH] + 1
 #: Interval of the robot's status frames in s (4 Hz).
 STATUS_PERIOD = 0.25
+#: A limits frame follows every LIMITS_EVERY-th status frame (1 Hz) and the status frame that
+#: answers a new session.
+LIMITS_EVERY = 4
 
 #: Fixed-point units on the wire (rad, -, rad, s per count).
 AMPLITUDE_UNIT = 1e-4
@@ -195,6 +234,22 @@ _PAPER_ROBOT = RobotParams.paper()
 def crc16_ccitt_false(data: bytes) -> int:
     """CRC-16/CCITT-FALSE of ``data`` (poly 0x1021, init 0xFFFF; ``"123456789"`` -> 0x29B1)."""
     return binascii.crc_hqx(data, 0xFFFF)
+
+
+def _check_key(key) -> bytes | None:
+    if key is None:
+        return None
+    if not isinstance(key, bytes | bytearray) or len(key) != KEY_LEN:
+        raise ValueError(f"a link key is {KEY_LEN} bytes, got {type(key).__name__} of length "
+                         f"{len(key) if isinstance(key, bytes | bytearray) else '?'}")  # fmt: skip
+    return bytes(key)
+
+
+def frame_mac(key: bytes, data: bytes) -> bytes:
+    """The MAC of an authenticated frame: keyed BLAKE2s (RFC 7693) of ``data`` (the raw frame's
+    header and payload) with the :data:`KEY_LEN`-byte link ``key`` and an :data:`MAC_LEN`-byte
+    digest (``hashlib.blake2s(data, key=key, digest_size=8)``)."""
+    return hashlib.blake2s(data, key=key, digest_size=MAC_LEN).digest()
 
 
 def cobs_encode(data: bytes) -> bytes:
@@ -371,6 +426,38 @@ class RobotLimits:
 
     FIELDS = ("amp_max", "zeta_min", "zeta_max", "bias_min", "bias_max", "period_min", "period_max",
               "servo_min", "servo_max", "neutral", "watchdog_us", "status_period_us")  # fmt: skip
+    #: Units of :attr:`FIELDS` on the wire (for messages).
+    UNITS = ("1e-4 rad", "1e-4", "1e-4", "1e-4 rad", "1e-4 rad", "1e-3 s", "1e-3 s", "1e-4 rad", "1e-4 rad",
+             "1e-4 rad", "us", "us")  # fmt: skip
+    #: The fields from the robot file (``data/robot.toml``), those the fingerprint covers; the two
+    #: timings are the firmware's own.
+    ROBOT_FILE_FIELDS = FIELDS[:10]
+
+    def payload(self) -> bytes:
+        """The limits frame's payload: the ten uint16 fields then the two uint32 timings (28 bytes,
+        big-endian)."""
+        return b"".join(getattr(self, n).to_bytes(2 if n in self.ROBOT_FILE_FIELDS else 4, "big")
+                        for n in self.FIELDS)  # fmt: skip
+
+    @classmethod
+    def from_payload(cls, payload: bytes) -> RobotLimits:
+        """Inverse of :meth:`payload`."""
+        values = [int.from_bytes(payload[2 * k : 2 * k + 2], "big") for k in range(10)]
+        values += [int.from_bytes(payload[20:24], "big"), int.from_bytes(payload[24:28], "big")]
+        return cls(*values)
+
+    @property
+    def fingerprint(self) -> int:
+        """The status frame's limits fingerprint: BLAKE2s with a 4-byte digest (read big-endian)
+        of the ten robot-file fields as :meth:`payload` writes them (``fc_limits_fingerprint``)."""
+        return int.from_bytes(hashlib.blake2s(self.payload()[:20], digest_size=4).digest(), "big")
+
+    def differences(self, other: RobotLimits) -> list[str]:
+        """``"name: robot R, here H (unit)"`` for every field of ``other`` (the robot's) that
+        differs from this one's."""
+        return [f"{n} {getattr(other, n)} on the robot, {getattr(self, n)} here ({u})"
+                for n, u in zip(self.FIELDS, self.UNITS, strict=True)
+                if getattr(self, n) != getattr(other, n)]  # fmt: skip
 
     @classmethod
     def from_robot(cls, robot: RobotParams, watchdog_timeout: float = 1.5,
@@ -520,7 +607,19 @@ def _wire(raw: bytes) -> bytes:
     return b"\x00" + cobs_encode(raw) + b"\x00"
 
 
-def encode_command(cmd: Command, robot: RobotParams | None = None) -> bytes:
+def _seal(header: bytes, payload: bytes, key: bytes | None) -> bytes:
+    """The wire frame of ``header + payload``: with a key, the type's authenticated bit set and
+    the MAC appended; then the CRC; COBS and the delimiters."""
+    if key is not None:
+        header = header[:1] + bytes((header[1] | TYPE_AUTH,)) + header[2:]
+        raw = header + payload
+        raw += frame_mac(key, raw)
+    else:
+        raw = header + payload
+    return _wire(raw + crc16_ccitt_false(raw).to_bytes(2, "big"))
+
+
+def encode_command(cmd: Command, robot: RobotParams | None = None, key: bytes | None = None) -> bytes:
     """The protocol-v2 wire frame of ``cmd``: ``0x00, COBS(raw), 0x00`` (module docstring).
 
     Parameters
@@ -530,16 +629,21 @@ def encode_command(cmd: Command, robot: RobotParams | None = None) -> bytes:
     robot : RobotParams, optional
         When given, also refuse commands beyond this robot's limits (amplitude_max, zeta
         bounds, the fixed bias and period, servo range).
+    key : bytes, optional
+        The :data:`KEY_LEN`-byte link key: an authenticated frame (type bit :data:`TYPE_AUTH`,
+        MAC :func:`frame_mac` over header and payload, 8 bytes longer).
 
     Raises
     ------
     ValueError
-        On a non-finite or out-of-range value (checked again here, whatever built ``cmd``).
+        On a non-finite or out-of-range value (checked again here, whatever built ``cmd``), or a
+        key that is not :data:`KEY_LEN` bytes.
     """
     _checked(cmd, robot)
+    key = _check_key(key)
     mtype = TYPE_STOP if cmd.stop else TYPE_COMMAND
-    raw = bytes((VERSION, mtype)) + cmd.epoch.to_bytes(4, "big") + cmd.seq.to_bytes(2, "big") + _payload(cmd)
-    return _wire(raw + crc16_ccitt_false(raw).to_bytes(2, "big"))
+    header = bytes((VERSION, mtype)) + cmd.epoch.to_bytes(4, "big") + cmd.seq.to_bytes(2, "big")
+    return _seal(header, _payload(cmd), key)
 
 
 def encode_command_v1(cmd: Command) -> bytes:
@@ -577,6 +681,14 @@ class Status:
         s since the robot started (ms resolution).
     accepted, bad_frames, rejected, stale, lost : int
         Counters, low 16 bits (see the module docstring).
+    auth_failures : int
+        Frames the robot dropped for their MAC (wrong, missing, or one it has no key for), low
+        16 bits.
+    fingerprint : int
+        The robot's limits fingerprint (:attr:`RobotLimits.fingerprint` of the limits its
+        firmware was built with), uint32.
+    authenticated : bool
+        The frame carried a valid MAC (set by the decoder; not on the wire as a field).
     """
 
     epoch: int
@@ -593,6 +705,9 @@ class Status:
     rejected: int
     stale: int
     lost: int
+    auth_failures: int = 0
+    fingerprint: int = 0
+    authenticated: bool = False
 
     @property
     def fin_state_name(self) -> str:
@@ -613,31 +728,33 @@ class Status:
         """The fields as a flat dict (SI units; supply NaN when absent), e.g. for a log."""
         row = {name: getattr(self, name) for name in _STATUS_FIELDS}
         row["supply_voltage"] = math.nan if self.supply_voltage is None else self.supply_voltage
+        row["authenticated"] = int(self.authenticated)
         return row
 
 
 _STATUS_FIELDS = (
     "epoch", "seq", "last_seq", "fin_state", "watchdog", "flags", "watchdog_left", "supply_voltage",
-    "uptime", "accepted", "bad_frames", "rejected", "stale", "lost",
+    "uptime", "accepted", "bad_frames", "rejected", "stale", "lost", "auth_failures", "fingerprint",
+    "authenticated",
 )  # fmt: skip
 
 
-def encode_status(status: Status) -> bytes:
-    """The wire frame of a status (what the robot sends; used by the Python firmware model)."""
+def encode_status(status: Status, key: bytes | None = None) -> bytes:
+    """The wire frame of a status (what the robot sends; used by the Python firmware model); with
+    the link ``key`` an authenticated one (``status.authenticated`` is not on the wire)."""
     supply = 0xFFFF if status.supply_voltage is None else round(status.supply_voltage * 1000)
     fields = [
         (status.last_seq, 2), (status.fin_state, 1), (status.watchdog, 1), (status.flags, 1),
         (round(status.watchdog_left * 1000), 2), (supply, 2), (round(status.uptime * 1000), 4),
         (status.accepted, 2), (status.bad_frames, 2), (status.rejected, 2), (status.stale, 2),
-        (status.lost, 2),
+        (status.lost, 2), (status.auth_failures, 2), (status.fingerprint, 4),
     ]  # fmt: skip
     payload = b"".join((value & ((1 << (8 * size)) - 1)).to_bytes(size, "big") for value, size in fields)
     header = bytes((VERSION, TYPE_STATUS)) + status.epoch.to_bytes(4, "big") + status.seq.to_bytes(2, "big")
-    raw = header + payload
-    return _wire(raw + crc16_ccitt_false(raw).to_bytes(2, "big"))
+    return _seal(header, payload, _check_key(key))
 
 
-def _decode_status(raw: bytes) -> Status:
+def _decode_status(raw: bytes, authenticated: bool) -> Status:
     p = raw[_HEADER:]
 
     def u16(k):
@@ -650,7 +767,34 @@ def _decode_status(raw: bytes) -> Status:
         supply_voltage=None if supply == 0xFFFF else supply / 1000,
         uptime=int.from_bytes(p[9:13], "big") / 1000,
         accepted=u16(13), bad_frames=u16(15), rejected=u16(17), stale=u16(19), lost=u16(21),
+        auth_failures=u16(23), fingerprint=int.from_bytes(p[25:29], "big"), authenticated=authenticated,
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class LimitsReport:
+    """A robot-to-host limits frame (type ``0x82``): the limits the robot's firmware enforces.
+
+    The robot sends it after every :data:`LIMITS_EVERY`-th status frame (1 Hz) and after the
+    status frame that answers a new session, so that a host whose robot file differs can say
+    which limit does (:meth:`RobotLimits.differences`).
+
+    Attributes
+    ----------
+    epoch : int, the session epoch the robot follows.  seq : int, the status counter it goes with.
+    limits : RobotLimits, in wire counts.  authenticated : bool, it carried a valid MAC.
+    """
+
+    epoch: int
+    seq: int
+    limits: RobotLimits
+    authenticated: bool = False
+
+
+def encode_limits(limits: RobotLimits, epoch: int = 0, seq: int = 0, key: bytes | None = None) -> bytes:
+    """The wire frame of a limits report (what the robot sends after some status frames)."""
+    header = bytes((VERSION, TYPE_LIMITS)) + epoch.to_bytes(4, "big") + seq.to_bytes(2, "big")
+    return _seal(header, limits.payload(), _check_key(key))
 
 
 @dataclass
@@ -672,6 +816,10 @@ class DecoderStats:
     out_of_order : accepted frames whose sequence number went backwards within an epoch.
     sessions : epochs seen (a new epoch is a new host session: its numbering starts afresh).
     discarded_bytes : bytes dropped (v2: of the frames dropped; v1: while searching a start byte).
+    bad_mac : authenticated frames whose MAC is wrong (a decoder with a key).
+    missing_mac : frames without a MAC at a decoder with a key (refused: the authenticated mode).
+    unkeyed_mac : authenticated frames at a decoder without a key (nothing to check them with).
+    limits : limits frames decoded (robot -> host).
     """
 
     bytes_in: int = 0
@@ -686,6 +834,15 @@ class DecoderStats:
     out_of_order: int = 0
     sessions: int = 0
     discarded_bytes: int = 0
+    bad_mac: int = 0
+    missing_mac: int = 0
+    unkeyed_mac: int = 0
+    limits: int = 0
+
+    @property
+    def auth_failures(self) -> int:
+        """Frames dropped for their MAC: ``bad_mac + missing_mac + unkeyed_mac``."""
+        return self.bad_mac + self.missing_mac + self.unkeyed_mac
 
 
 class FrameDecoder:
@@ -699,23 +856,36 @@ class FrameDecoder:
         values; anything else is counted and dropped. 1: the legacy unstuffed frames (for old
         captures), searched by start byte.
     statuses : bool
-        v2: decode the robot's status frames (host side, default). False: a status frame is
-        malformed, as for the robot's own decoder (the firmware accepts host frames only).
+        v2: decode the robot's status and limits frames (host side, default; runs of up to
+        :data:`MAX_ENCODED_STATUS` bytes). False: they are malformed, as for the robot's own
+        decoder (the firmware accepts host frames only; runs of up to :data:`MAX_ENCODED_FRAME`).
+    key : bytes, optional
+        v2: the link key (:data:`KEY_LEN` bytes): the authenticated mode. Only frames with a
+        valid MAC (:func:`frame_mac`, checked with :func:`hmac.compare_digest`) decode; frames
+        without one are counted ``missing_mac``, a wrong one ``bad_mac``. Without a key,
+        authenticated frames are counted ``unkeyed_mac`` and dropped.
 
     Bytes may arrive in any chunking; at most one incomplete frame is kept between calls.
     Status frames are not returned by :meth:`feed`; they are in :attr:`statuses` (the latest
-    :attr:`last_status`), or returned along with the commands by :meth:`feed_frames`.
+    :attr:`last_status`), or returned along with the commands by :meth:`feed_frames`; the latest
+    limits frame is :attr:`last_limits`.
     """
 
-    def __init__(self, version: int = VERSION, statuses: bool = True):
+    def __init__(self, version: int = VERSION, statuses: bool = True, key: bytes | None = None):
         if version not in (VERSION, VERSION_1):
             raise ValueError(f"FrameDecoder: version = {version!r} must be 2 or 1")
         self.version = version
         self.accept_statuses = bool(statuses)
+        self.key = _check_key(key)
+        if self.key is not None and version != VERSION:
+            raise ValueError("FrameDecoder: the authenticated mode is protocol version 2")
+        self._max_run = MAX_ENCODED_STATUS if self.accept_statuses else MAX_ENCODED_FRAME
         self.stats = DecoderStats()
         #: Status frames decoded and not yet taken (:meth:`take_statuses`), oldest first.
         self.statuses: list[Status] = []
         self.last_status: Status | None = None
+        #: The latest limits frame (robot -> host), None before one.
+        self.last_limits: LimitsReport | None = None
         self._buf = bytearray()
         self._overflow = False
         self._last: tuple[int, int] | None = None  # (epoch, seq) of the last accepted frame
@@ -746,8 +916,8 @@ class FrameDecoder:
         """
         return [f for f in self.feed_frames(chunk) if isinstance(f, Command)]
 
-    def feed_frames(self, chunk: bytes | bytearray | memoryview) -> list[Command | Status]:
-        """As :meth:`feed`, with the status frames in stream order among the commands."""
+    def feed_frames(self, chunk: bytes | bytearray | memoryview) -> list[Command | Status | LimitsReport]:
+        """As :meth:`feed`, with the status and limits frames in stream order among the commands."""
         if not isinstance(chunk, bytes | bytearray | memoryview):
             raise TypeError(f"feed needs bytes, got {type(chunk).__name__}")
         data = bytes(chunk)
@@ -767,7 +937,7 @@ class FrameDecoder:
 
     # --- version 2 ----------------------------------------------------------------------
     def _append(self, seg: bytes) -> None:
-        room = MAX_ENCODED_FRAME - len(self._buf)
+        room = self._max_run - len(self._buf)
         if len(seg) > room:
             self._buf += seg[:room]
             self._overflow = True
@@ -789,22 +959,36 @@ class FrameDecoder:
         self._buf = bytearray()
         self._overflow = False
 
-    def _decode(self, encoded: bytes) -> Command | Status | None:
+    def _decode(self, encoded: bytes) -> Command | Status | LimitsReport | None:
         st = self.stats
         raw = cobs_decode(encoded)
         if raw is None or len(raw) < _HEADER + _CRC:
             st.malformed += 1
             return None
         version, mtype = raw[0], raw[1]
-        if (version != VERSION or _RAW_LENGTH.get(mtype) != len(raw)
-                or (mtype == TYPE_STATUS and not self.accept_statuses)):  # fmt: skip
+        auth = bool(mtype & TYPE_AUTH)
+        mtype &= ~TYPE_AUTH
+        if (version != VERSION or _RAW_LENGTH.get(raw[1]) != len(raw)
+                or (mtype not in _HOST_TYPES and not self.accept_statuses)):  # fmt: skip
             st.malformed += 1
             return None
         if binascii.crc_hqx(raw[:-2], 0xFFFF) != int.from_bytes(raw[-2:], "big"):
             st.crc_errors += 1
             return None
+        end = len(raw) - _CRC
+        if self.key is not None:
+            if not auth:
+                st.missing_mac += 1
+                return None
+            end -= MAC_LEN
+            if not hmac.compare_digest(frame_mac(self.key, raw[:end]), raw[end:-_CRC]):
+                st.bad_mac += 1
+                return None
+        elif auth:
+            st.unkeyed_mac += 1
+            return None
         if mtype == TYPE_STATUS:
-            status = _decode_status(raw)
+            status = _decode_status(raw, auth)
             st.statuses += 1
             self.statuses.append(status)
             del self.statuses[:-256]  # bounded: a host that never takes them keeps the last 256
@@ -812,8 +996,13 @@ class FrameDecoder:
             return status
         epoch = int.from_bytes(raw[2:6], "big")
         seq = int.from_bytes(raw[6:8], "big")
+        if mtype == TYPE_LIMITS:
+            report = LimitsReport(epoch, seq, RobotLimits.from_payload(raw[_HEADER:end]), auth)
+            st.limits += 1
+            self.last_limits = report
+            return report
         try:
-            cmd = _decode_payload(seq, mtype, raw[_HEADER:-2], epoch)
+            cmd = _decode_payload(seq, mtype, raw[_HEADER:end], epoch)
         except ValueError:
             st.invalid += 1
             return None
@@ -936,6 +1125,41 @@ class LinkError(ConnectionError):
     """The serial link cannot be opened or has gone down (message names the port)."""
 
 
+class RobotCheckError(LinkError):
+    """The robot at the other end of the link is not one to command (:meth:`RobotLink.handshake`):
+    silent, following another epoch, built with other limits than the host's robot file, or in
+    the other authentication mode. The message says which, and is a session's stop reason."""
+
+
+@dataclass(frozen=True)
+class SessionStart:
+    """What :meth:`RobotLink.handshake` found: the robot's first status frame echoing this
+    link's epoch (its counters are the session's baseline), the latest limits frame (None when
+    none came), and the epoch."""
+
+    status: Status
+    limits: LimitsReport | None
+    epoch: int
+
+
+def _ahead(a: int, b: int) -> bool:
+    """Epoch ``a`` is ahead of ``b`` in serial-number arithmetic (RFC 1982): ``0 < (a - b) mod
+    2^32 < 2^31``."""
+    return 0 < (a - b) & 0xFFFFFFFF < 0x80000000
+
+
+def _time_epoch() -> int:
+    """An epoch from the wall clock (s since 1970, uint32): later sessions take larger epochs,
+    whatever the robot remembers (the authenticated mode's rule)."""
+    return int(time.time()) & 0xFFFFFFFF or 1
+
+
+def _counter_rise(now: int, before: int) -> int:
+    """How much a 16-bit counter of the status frame rose (0 when it did not or went back)."""
+    d = (now - before) & 0xFFFF
+    return d if d < 0x8000 else 0
+
+
 #: Open links, closed (with a stop command) at interpreter exit.
 _OPEN_LINKS: weakref.WeakSet = weakref.WeakSet()
 
@@ -963,10 +1187,17 @@ class RobotLink:
         Seconds a write may block before the link is declared down.
     epoch : int, optional
         Session epoch of the frames sent (protocol v2); default a random non-zero uint32, new
-        for every link, so that a robot tells this session's frames from an earlier one's.
+        for every link, so that a robot tells this session's frames from an earlier one's. With
+        a key: the wall clock's seconds (an authenticated robot takes only epochs ahead of its
+        current one; :meth:`handshake` moves it past the robot's if needed).
+    key : bytes, optional
+        The :data:`KEY_LEN`-byte link key: every frame sent carries a MAC, and only robot
+        frames with a valid MAC are read (the authenticated mode; ``firmware/PROTOCOL.md``).
 
     A device path is opened exclusively (POSIX): while one link holds the port, another one, in
-    this process or another, raises :class:`LinkError` naming the port.
+    this process or another, raises :class:`LinkError` naming the port. :meth:`handshake`
+    starts a session: it checks that the robot listens, has this host's limits and speaks the
+    same authentication mode, before any fin command is sent.
 
     A stop command is sent by :meth:`close`, which runs on leaving a ``with`` block (also on
     an exception or KeyboardInterrupt) and, for links still open, at interpreter exit
@@ -975,15 +1206,21 @@ class RobotLink:
     """
 
     def __init__(self, url: str, baudrate: int = 9600, robot: RobotParams | None = None,
-                 write_timeout: float = 1.0, epoch: int | None = None):  # fmt: skip
+                 write_timeout: float = 1.0, epoch: int | None = None, key: bytes | None = None):  # fmt: skip
         import serial
 
         self.url = url
         self.robot = robot if robot is not None else _PAPER_ROBOT
-        self.epoch = (secrets.randbits(32) or 1) if epoch is None else epoch
+        try:
+            self.key = _check_key(key)
+        except ValueError as exc:
+            raise ValueError(f"RobotLink: {exc}") from None
+        if epoch is None:
+            epoch = _time_epoch() if self.key is not None else (secrets.randbits(32) or 1)
+        self.epoch = epoch
         if not (isinstance(self.epoch, int) and not isinstance(self.epoch, bool) and 0 <= self.epoch < 2**32):
             raise ValueError(f"RobotLink: epoch = {epoch!r} must be an integer in [0, 2**32 - 1]")
-        self.decoder = FrameDecoder()
+        self.decoder = FrameDecoder(key=self.key)
         self._seq = 0
         self._serial_exc = serial.SerialException
         # One host per robot: a device (or pseudo-terminal) is opened exclusively (pyserial's
@@ -1005,6 +1242,16 @@ class RobotLink:
         """True once the port is closed."""
         return not self._port.is_open
 
+    @property
+    def authenticated(self) -> bool:
+        """True when frames carry a MAC (a key was given)."""
+        return self.key is not None
+
+    @property
+    def next_seq(self) -> int:
+        """The sequence number of the next frame this link sends (frames sent so far, mod 2^16)."""
+        return self._seq
+
     def _next_seq(self) -> int:
         seq = self._seq
         self._seq = (self._seq + 1) & 0xFFFF
@@ -1016,7 +1263,7 @@ class RobotLink:
         Raises ``ValueError`` for a bad command (nothing is written) and :class:`LinkError` when
         the port is closed or the write fails.
         """
-        frame = encode_command(cmd, self.robot)
+        frame = encode_command(cmd, self.robot, self.key)
         if self.closed:
             raise LinkError(f"robot link {self.url!r} is closed")
         try:
@@ -1065,6 +1312,118 @@ class RobotLink:
         self.read()
         return self.decoder.take_statuses()
 
+    # --- the start of a session ----------------------------------------------------------
+    def handshake(self, timeout: float = 1.0, wait=None) -> SessionStart:
+        """Start a session: make sure the robot listens to this link and may be commanded.
+
+        1. With a key: wait for a status frame with a valid MAC and take an epoch ahead of the
+           one the robot follows (an authenticated robot refuses earlier ones).
+        2. Send a stop frame (fins to neutral): the robot adopts this link's epoch and answers
+           at once with a status frame (and its limits frame).
+        3. Wait for a status frame that echoes the epoch, and compare its limits fingerprint
+           with :class:`RobotLimits` of this link's robot file; when they differ, wait for the
+           robot's limits frame to name the limits that differ.
+
+        Parameters
+        ----------
+        timeout : float
+            s of wall time to wait at each step (a status frame comes every 0.25 s).
+        wait : callable, optional
+            ``wait(seconds)`` between reads (default ``time.sleep``); a simulated robot passes
+            one that lets it run (:class:`fishlab.hardware.live.Session`).
+
+        Returns
+        -------
+        SessionStart
+
+        Raises
+        ------
+        RobotCheckError
+            The robot is silent, follows another epoch, has other limits than the robot file,
+            or speaks the other authentication mode; the message says which.
+        LinkError
+            The port is down.
+        """
+        wait = time.sleep if wait is None else wait
+        if self.key is not None:
+            first = self._await(lambda st: True, timeout, wait)
+            if first is None:
+                raise RobotCheckError(self._silence("before the session's first frame", timeout))
+            if first.session and not _ahead(self.epoch, first.epoch):
+                self.epoch = (first.epoch + 1) & 0xFFFFFFFF or 1  # ahead of the robot's
+        self.stop()
+        seen: list[Status] = []
+        start = self._await(lambda st: seen.append(st) or st.epoch == self.epoch, timeout, wait)
+        if start is None:
+            if seen:
+                last = seen[-1]
+                raise RobotCheckError(
+                    f"robot not listening: its status frames follow epoch {last.epoch:#010x}, not this "
+                    f"session's {self.epoch:#010x}{self._mode_hint(last)}")  # fmt: skip
+            raise RobotCheckError(self._silence("of the session's first frame", timeout))
+        own = RobotLimits.from_robot(self.robot)
+        report = self.decoder.last_limits
+        if start.fingerprint != own.fingerprint:
+            deadline = time.monotonic() + max(timeout, LIMITS_EVERY * STATUS_PERIOD + 0.25)
+            while not (report is not None and report.epoch == self.epoch) and time.monotonic() < deadline:
+                wait(0.02)
+                self.read()
+                report = self.decoder.last_limits
+            what = f"limits fingerprint {start.fingerprint:#010x} on the robot, {own.fingerprint:#010x} here"
+            if (report is not None and report.epoch == self.epoch
+                    and report.limits.fingerprint == start.fingerprint):  # fmt: skip
+                what = "; ".join(own.differences(report.limits)[:6]) or what
+            raise RobotCheckError(
+                f"robot limits differ: its firmware was built from other limits than {self.robot.source}: "
+                f"{what}; no command sent (rebuild the firmware from this file, or give the session the "
+                "robot's file)")  # fmt: skip
+        return SessionStart(start, report if report is not None and report.epoch == self.epoch else None,
+                            self.epoch)  # fmt: skip
+
+    def _await(self, want, timeout: float, wait) -> Status | None:
+        """The first status frame received for which ``want(status)`` holds, within ``timeout``
+        s of wall time (None when none)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for status in self.poll_status():
+                if want(status):
+                    return status
+            if time.monotonic() >= deadline:
+                return None
+            wait(0.02)
+
+    def _mode_problem(self) -> str | None:
+        """The stop reason when the robot's frames are of the other authentication mode (what
+        this link's decoder dropped), else None."""
+        st = self.decoder.stats
+        if self.key is None and st.unkeyed_mac:
+            return (f"robot authenticated, this host is not: {st.unkeyed_mac} of its frames carry a MAC "
+                    "(its firmware has a link key) and no key is configured here: set "
+                    "FISHLAB_LINK_KEY_FILE or [link] key_file in data/live.toml")  # fmt: skip
+        if self.key is not None and st.bad_mac:
+            return (f"robot authentication failed: {st.bad_mac} of its frames failed the MAC check "
+                    "(its firmware was built with another link key than this host's)")  # fmt: skip
+        if self.key is not None and st.missing_mac:
+            return (f"robot unauthenticated: {st.missing_mac} of its frames carry no MAC; a link key "
+                    "is configured here, so the session refuses an unauthenticated robot")  # fmt: skip
+        return None
+
+    def _mode_hint(self, status: Status) -> str:
+        problem = self._mode_problem()
+        if problem is not None:
+            return f" ({problem})"
+        if status.auth_failures:
+            return f" (the robot counts {status.auth_failures} frames failing authentication)"
+        return ""
+
+    def _silence(self, when: str, timeout: float) -> str:
+        problem = self._mode_problem()
+        if problem is not None:
+            return problem
+        st = self.decoder.stats
+        return (f"robot silent: no status frame within {timeout:g} s {when} ({st.bytes_in} bytes "
+                f"received, {st.crc_errors} with a bad CRC, {st.malformed} malformed)")  # fmt: skip
+
     def read(self) -> list[Command]:
         """Decode whatever bytes have arrived (e.g. a ``loop://`` echo); never blocks. Status
         frames go to :attr:`last_status` and :meth:`poll_status`."""
@@ -1102,3 +1461,153 @@ class RobotLink:
 
     def __repr__(self) -> str:
         return f"RobotLink({self.url!r}, epoch={self.epoch:#010x}, {'closed' if self.closed else 'open'})"
+
+
+class StatusMonitor:
+    """What a session reads in the robot's status frames after :meth:`RobotLink.handshake`.
+
+    Each status frame is checked (:meth:`check`) and every frame sent is recorded
+    (:meth:`sent`) until a status frame shows the robot took it; a reason to stop comes back
+    (a string, the session's stop reason) when
+
+    * the status carries another epoch than this session's: another transmitter took the robot
+      (or the robot restarted and follows no session);
+    * its ``stale`` count rose over the session's start: the robot is ignoring frames as
+      duplicates, old or of a retired epoch;
+    * its ``rejected`` count rose: the robot refused frames for their values;
+    * a frame sent ``obey_within`` s ago (``t_s``) has not been taken (:meth:`overdue`): the
+      robot obeys nothing.
+
+    Parameters
+    ----------
+    start : SessionStart
+        The handshake's result (epoch and baseline counters).
+    obey_within : float
+        s a sent frame may wait for a status frame that shows it taken (the control period).
+    """
+
+    def __init__(self, start: SessionStart, obey_within: float):
+        if not (_finite_number(obey_within) and obey_within > 0):
+            raise ValueError(f"StatusMonitor: obey_within = {obey_within!r} s must be > 0")
+        self.epoch = start.epoch
+        self.obey_within = float(obey_within)
+        self._base = start.status
+        self._pending: list[tuple[int, float]] = []  # (seq, session time sent), oldest first
+        self.last: tuple[float, Status] | None = None  # (t, status) of the latest status checked
+
+    def sent(self, seq: int, t: float) -> None:
+        """Frame ``seq`` went out at session time ``t`` (s)."""
+        self._pending.append((seq & 0xFFFF, float(t)))
+
+    def check(self, status: Status, t: float) -> str | None:
+        """A stop reason from ``status`` (received at session time ``t``), or None."""
+        self.last = (t, status)
+        if status.epoch != self.epoch:
+            who = (f"epoch {status.epoch:#010x} (another transmitter took the robot)" if status.session
+                   else "no session (the robot restarted)")  # fmt: skip
+            return (f"foreign epoch: the robot's status at t = {t:.2f} s follows {who}, not this session's "
+                    f"{self.epoch:#010x}")  # fmt: skip
+        base = self._base
+        stale = _counter_rise(status.stale, base.stale)
+        if stale:
+            return (f"stale frames: the robot's stale count rose by {stale} ({base.stale} -> {status.stale}) "
+                    f"by t = {t:.2f} s: it ignored frames as duplicates, old, or of a retired epoch "
+                    "(a replay or a second host on the channel)")  # fmt: skip
+        rejected = _counter_rise(status.rejected, base.rejected)
+        if rejected:
+            return (f"robot refusing commands: its rejected count rose by {rejected} ({base.rejected} -> "
+                    f"{status.rejected}) by t = {t:.2f} s: frames outside the protocol bounds or its "
+                    "limits")  # fmt: skip
+        self._pending = [(seq, ts) for seq, ts in self._pending if (status.last_seq - seq) & 0xFFFF >= 0x8000]
+        return None
+
+    def overdue(self, t: float) -> str | None:
+        """A stop reason when the oldest frame not yet taken was sent ``obey_within`` s or more
+        before session time ``t``, else None."""
+        if not self._pending or t - self._pending[0][1] < self.obey_within - 1e-9:
+            return None
+        seq, sent = self._pending[0]
+        if self.last is None:
+            seen = "no status frame since"
+        else:
+            tl, st = self.last
+            seen = (f"its last status, t = {tl:.2f} s: last_seq {st.last_seq}, fins {st.fin_state_name}, "
+                    f"{st.accepted} obeyed")  # fmt: skip
+        return (f"robot not obeying: frame {seq} sent at t = {sent:.2f} s not taken within t_s = "
+                f"{self.obey_within:g} s ({seen})")
+
+
+#: Environment variable naming the link key file (overrides ``[link] key_file`` of data/live.toml).
+KEY_FILE_ENV = "FISHLAB_LINK_KEY_FILE"
+
+
+def load_key(path) -> bytes:
+    """The link key in file ``path``: 64 hexadecimal digits (32 bytes; whitespace around them is
+    ignored), as ``python -m fishlab.hardware.firmware --new-key PATH`` writes it.
+
+    The file must lie outside the repository (a key is never committed; the shared test vectors
+    carry only a test key) and, on POSIX, be readable by its owner only (``chmod 600``).
+
+    Raises
+    ------
+    ParameterError
+        Naming the file: missing, a folder, inside the repository, readable by others, or not
+        one key.
+    """
+    from fishlab.config import CHECKOUT, ParameterError
+
+    p = Path(path).expanduser()
+    try:
+        resolved = p.resolve()
+        info = p.stat()
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: link key file not found") from None
+    except OSError as exc:
+        raise ParameterError(f"{p}: link key file cannot be read ({exc.strerror or exc})") from None
+    if not p.is_file():
+        raise ParameterError(f"{p}: the link key file is not a file")
+    if CHECKOUT is not None and resolved.is_relative_to(CHECKOUT.resolve()):
+        raise ParameterError(f"{p}: a link key file inside the repository ({CHECKOUT}) would be committed "
+                             "one day; keep it outside (e.g. ~/.config/fishlab/robot.key)")  # fmt: skip
+    if os.name == "posix" and info.st_mode & 0o077:
+        raise ParameterError(f"{p}: the link key file is readable by others (mode {info.st_mode & 0o777:o}); "
+                             f"chmod 600 {p}")  # fmt: skip
+    if info.st_size > 256:
+        raise ParameterError(f"{p}: not a link key file ({info.st_size} bytes; a key is 64 hex digits)")
+    try:
+        text = p.read_text(encoding="ascii").strip()
+        key = bytes.fromhex(text)
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    if len(key) != KEY_LEN or len(text) != 2 * KEY_LEN:
+        raise ParameterError(f"{p}: not a link key file (one line of {2 * KEY_LEN} hexadecimal digits)")
+    return key
+
+
+def configured_key_file(setting: str = "") -> Path | None:
+    """The link key file a host uses: ``$FISHLAB_LINK_KEY_FILE`` if set, else ``setting`` (the
+    ``[link] key_file`` of data/live.toml), else None (no key: the unauthenticated mode). The
+    special value ``"none"`` (either place) means no key."""
+    value = os.environ.get(KEY_FILE_ENV, "").strip() or (setting or "").strip()
+    if not value or value.lower() == "none":
+        return None
+    return Path(value).expanduser()
+
+
+def new_key_file(path) -> Path:
+    """Write a fresh random link key (``secrets.token_bytes``) to ``path`` as :func:`load_key`
+    reads it, readable by its owner only; refuses an existing file or a path inside the
+    repository (ParameterError)."""
+    from fishlab.config import CHECKOUT, ParameterError
+
+    p = Path(path).expanduser()
+    if CHECKOUT is not None and p.resolve().is_relative_to(CHECKOUT.resolve()):
+        raise ParameterError(f"{p}: a link key is never written inside the repository ({CHECKOUT})")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise ParameterError(f"{p}: exists; a link key is not overwritten (remove it first)") from None
+    with os.fdopen(fd, "w", encoding="ascii") as fh:
+        fh.write(secrets.token_bytes(KEY_LEN).hex() + "\n")
+    return p

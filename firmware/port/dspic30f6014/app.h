@@ -4,8 +4,9 @@
 
 #include "fishcore.h"
 
-/* Initialise the peripherals and the core with the robot's limits (robot_limits.h); returns
- * fc_core_init's result (0 = ready). */
+/* Initialise the peripherals and the core with the robot's limits (robot_limits.h) and, built
+ * with FISH_AUTHENTICATED, its link key (robot_key.h, FISH_LINK_KEY_INIT); returns fc_core_init's
+ * result (0 = ready; -8: the key was refused). */
 int app_init(fc_core *core);
 /* One pass of the main loop: received bytes -> core; pending 20 ms ticks -> fc_core_tick and
  * the servo pulses; a status frame when due. */

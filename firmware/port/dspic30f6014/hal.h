@@ -33,7 +33,7 @@
 #define FISH_PR2 ((uint16_t)(FISH_FCY / FISH_T2_PRESCALE / FISH_PWM_HZ - 1ul))
 
 #define FISH_RX_RING 128u /* power of two */
-#define FISH_TX_RING 128u /* power of two; a status frame is 36 bytes */
+#define FISH_TX_RING 256u /* power of two; a status and a limits frame are 99 bytes at most */
 
 /* XC16 interrupt attribute (nothing with the host's stub headers) */
 #ifdef FISH_HOST_STUB
