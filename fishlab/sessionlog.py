@@ -329,8 +329,13 @@ STATUS_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("rejected", "-", "frames refused: protocol bounds or the robot's limits (low 16 bits)"),
     ("stale", "-", "duplicates, older sequence numbers, earlier epochs (low 16 bits)"),
     ("lost", "-", "sequence numbers lost within the epoch (low 16 bits)"),
+    ("auth_failures", "-", "frames the robot dropped for their MAC: wrong, missing, or without a key"),
+    ("fingerprint", "-", "the robot's limits fingerprint (uint32; RobotLimits.fingerprint)"),
+    ("authenticated", "-", "1: the status frame carried a valid MAC (authenticated mode)"),
 )
 _STATUS_NAMES = tuple(c[0] for c in STATUS_COLUMNS)
+#: The columns of logs written before the authenticated mode (read with the others NaN).
+_STATUS_NAMES_V1 = _STATUS_NAMES[:15]
 
 
 def read_status(folder) -> dict[str, np.ndarray]:
@@ -344,15 +349,17 @@ def read_status(folder) -> dict[str, np.ndarray]:
         lines = path.read_bytes().split(b"\n")[:-1]  # complete lines only: a cut last line is dropped
     except OSError as exc:
         raise ValueError(f"read_status: {path} cannot be read ({exc})") from None
-    if not lines or lines[0].decode("utf-8", "replace").strip("\r").split(",") != list(_STATUS_NAMES):
+    names = lines[0].decode("utf-8", "replace").strip("\r").split(",") if lines else []
+    if names not in (list(_STATUS_NAMES), list(_STATUS_NAMES_V1)):
         raise ValueError(f"read_status: {path} has not the status columns")
+    missing = [math.nan] * (len(_STATUS_NAMES) - len(names))  # an older log's columns
     rows = []
     for line in lines[1:]:
         try:
             cells = [float(c) for c in line.decode("utf-8").strip("\r").split(",")]
         except ValueError:  # also UnicodeDecodeError
             continue
-        if len(cells) == len(_STATUS_NAMES):
-            rows.append(cells)
+        if len(cells) == len(names):
+            rows.append(cells + missing)
     values = np.array(rows, dtype=float).reshape(-1, len(_STATUS_NAMES))
     return {name: values[:, j].copy() for j, name in enumerate(_STATUS_NAMES)}

@@ -2,6 +2,7 @@
 shared test vectors, differential tests C core vs the Python specification, fault tests through
 FirmwareCore and the emulator, the live session's status-frame failsafe."""
 
+import hashlib
 import math
 import os
 import re
@@ -75,11 +76,25 @@ def test_c_unit_tests_and_port_test_pass_with_warnings_as_errors(tmp_path):
     out = _run([unit, FIRMWARE / "test_vectors"])
     assert "beat vectors: 153 samples" in out
     _run([_compile(tmp_path / "test_port", [str(FIRMWARE / "tests/test_port.c"), *CORE, *PORT])])
+    # the authenticated build, provisioned with the test key the way a robot's key is
+    _run([_compile(tmp_path / "test_port_auth", [str(FIRMWARE / "tests/test_port.c"), *CORE, *PORT],
+                   _auth_build(tmp_path))])  # fmt: skip
     # the target's main.c (configuration bits, endless loop) compiles against the stub headers
     proc = subprocess.run([CC, *WARN, *INC, "-c", "-o", str(tmp_path / "main.o"),
                            str(FIRMWARE / "port/dspic30f6014/main.c")], capture_output=True, text=True,
                           check=False)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+
+
+def _auth_build(tmp_path) -> list[str]:
+    """Compiler flags of the authenticated port build: -DFISH_AUTHENTICATED and the folder of a
+    robot_key.h written by ``--key-header`` from the test key (outside the repository)."""
+    key = tmp_path / "test.key"
+    if not key.exists():
+        key.write_text(fw.TEST_KEY.hex() + "\n")
+        key.chmod(0o600)
+        assert fw.main(["--key-header", str(key), str(tmp_path / "keyinc" / "robot_key.h")]) == 0
+    return ["-DFISH_AUTHENTICATED", "-I", str(tmp_path / "keyinc")]
 
 
 def _sanitizers_work(tmp_path) -> bool:
@@ -102,18 +117,24 @@ def test_c_tests_and_a_million_frame_fuzz_under_address_and_undefined_sanitizers
     unit = _compile(tmp_path / "t", [str(FIRMWARE / "tests/test_core.c"), *CORE], san)
     _run([unit, FIRMWARE / "test_vectors"])
     _run([_compile(tmp_path / "p", [str(FIRMWARE / "tests/test_port.c"), *CORE, *PORT], san)])
+    _run([_compile(tmp_path / "pa", [str(FIRMWARE / "tests/test_port.c"), *CORE, *PORT],
+                   [*san, *_auth_build(tmp_path)])])  # fmt: skip
     out = _run([_compile(tmp_path / "f", [str(FIRMWARE / "tests/fuzz_decoder.c"), *CORE], san), 1_000_000])
-    frames = int(re.search(r"fuzz: (\d+) frames", out).group(1))
-    chance = int(re.search(r"accepted by chance: (\d+)", out).group(1))
-    assert frames >= 10**6 and chance <= 4
+    modes = re.findall(r"fuzz \((plain|authenticated) mode\): (\d+) frames", out)
+    assert [m for m, _ in modes] == ["plain", "authenticated"] and all(int(n) >= 10**6 for _, n in modes)
+    plain, auth = (int(c) for c in re.findall(r"accepted by chance: (\d+)", out))
+    assert plain <= 4 and auth == 0
+    found = re.search(r"authentication: (\d+) forged, foreign-key, plain or cut frames, (\d+) decoded, "
+                      r"(\d+) obeyed", out)
+    forged, decoded, obeyed = (int(x) for x in found.groups())
+    assert forged >= 50_000 and decoded == 0 and obeyed == 0  # measured: 100201 frames without the key
 
 
 # --- shared vectors and constants ----------------------------------------------------------
 def test_committed_vectors_equal_a_fresh_generation():
     fresh = fw.generate_vectors()
-    assert set(fresh) == {"test_vectors/crc.txt", "test_vectors/cobs.txt", "test_vectors/frames.txt",
-                          "test_vectors/status.txt", "test_vectors/beats.txt", "test_vectors/limits.txt",
-                          "port/robot_limits.h"}  # fmt: skip
+    names = ("crc", "cobs", "frames", "status", "beats", "limits", "blake2s", "key")
+    assert set(fresh) == {*(f"test_vectors/{n}.txt" for n in names), "port/robot_limits.h"}
     for rel, text in fresh.items():
         assert (FIRMWARE / rel).read_text(encoding="utf-8") == text, f"{rel} is stale: --write-vectors"
     assert fw.main(["--check-vectors"]) == 0
@@ -131,9 +152,33 @@ def test_python_side_passes_the_vectors():
             dec = FrameDecoder(statuses=False)
             (cmd,) = dec.feed(bytes.fromhex(parts[-1]))
             assert [cmd.epoch, cmd.seq, *cmd.counts()] == [int(p) for p in parts[2:9]]
-        elif parts[0] == "reject":
-            dec = FrameDecoder(statuses=False)
+        elif parts[0] == "aframe":
+            dec = FrameDecoder(statuses=False, key=fw.TEST_KEY)
+            (cmd,) = dec.feed(bytes.fromhex(parts[-1]))
+            assert [cmd.epoch, cmd.seq, *cmd.counts()] == [int(p) for p in parts[2:9]]
+            assert encode_command(cmd, key=fw.TEST_KEY).hex() == parts[-1]
+            plain = FrameDecoder(statuses=False)
+            assert plain.feed(bytes.fromhex(parts[-1])) == [] and plain.stats.unkeyed_mac == 1
+        elif parts[0] in ("reject", "areject"):
+            dec = FrameDecoder(statuses=False, key=fw.TEST_KEY if parts[0] == "areject" else None)
             assert dec.feed(bytes.fromhex(parts[2])) == [] and getattr(dec.stats, parts[1]) == 1, line
+    kinds = [ln.split()[0] for ln in vec["test_vectors/frames.txt"].splitlines() if not ln.startswith("#")]
+    assert kinds.count("aframe") >= 5 and kinds.count("areject") >= 8
+    for line in vec["test_vectors/blake2s.txt"].splitlines()[2:]:
+        key, size, data, digest = line.split()
+        key, data = (b"" if x == "-" else bytes.fromhex(x) for x in (key, data))
+        assert hashlib.blake2s(data, key=key, digest_size=int(size)).hexdigest() == digest
+    assert vec["test_vectors/key.txt"].splitlines()[-1] == fw.TEST_KEY.hex() == bytes(range(32)).hex()
+    for line in vec["test_vectors/status.txt"].splitlines():
+        if line.startswith("status"):
+            parts = line.split()
+            frames = FrameDecoder(key=fw.TEST_KEY if parts[1] == "auth" else None).feed_frames(
+                bytes.fromhex(parts[-1]))
+            status = frames[0]
+            fields = [status.epoch, status.seq, status.last_seq, status.auth_failures, status.fingerprint]
+            assert fields == [int(parts[k]) for k in (2, 3, 4, 16, 17)]
+            assert status.authenticated == (parts[1] == "auth")
+            assert len(frames) == (2 if status.seq % 4 == 0 else 1)
 
 
 def _defines():

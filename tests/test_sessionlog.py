@@ -129,3 +129,13 @@ def test_status_log_round_trip_and_documented(tmp_path):
     readme = data_path("README.md").read_text()
     for name, unit, meaning in STATUS_COLUMNS:
         assert f"| `{name}` | {unit} | {meaning} |" in readme
+
+
+def test_status_log_written_before_the_authenticated_mode_still_reads(tmp_path):
+    from fishlab.sessionlog import STATUS_COLUMNS, read_status
+
+    old = [name for name, _, _ in STATUS_COLUMNS][:15]  # the columns up to `lost`
+    row = ["0.25", "7", "1", "0", "1", "1", "1", "1.5", "nan", "0.25", "1", "0", "0", "0", "0"]
+    (tmp_path / "status.csv").write_text(",".join(old) + "\n" + ",".join(row) + "\n")
+    data = read_status(tmp_path)
+    assert data["epoch"].tolist() == [7.0] and np.isnan(data["fingerprint"]).all()

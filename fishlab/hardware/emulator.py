@@ -19,8 +19,11 @@ microcontroller (section IV-A):
   amplitude, held at the bias);
 * the core's watchdog puts the fins to neutral when no valid command has arrived for
   ``watchdog_timeout`` (1.5 s): the host's stop-on-exit is best effort, this is not;
-* the core's status frames (4 Hz of clock time: epoch, last sequence number, fin and watchdog
-  state, counters) go back to the host through the pseudo-terminal;
+* the core's status frames (4 Hz of clock time, and at once when a new session starts: epoch,
+  last sequence number, fin and watchdog state, counters, the limits fingerprint of its robot)
+  and its limits frames (1 Hz) go back to the host through the pseudo-terminal;
+* ``key=`` (the link key, 32 bytes) runs it in the authenticated mode, as a robot whose firmware
+  was built with that key: only frames with a valid MAC are obeyed, its frames carry one;
 * the plant (:func:`fishlab.model.simulate_plant`, the blade-element model of eq. 7) is
   integrated beat by beat, lazily, up to the time of each query, on a :class:`Clock`: a
   :class:`RealClock` for live use (optionally faster than real time), a :class:`SimClock` that
@@ -176,11 +179,14 @@ class RobotEmulator:
         The firmware core: the C core (``"c"``, an error when it is not built), the Python
         specification (``"python"``), or the C core when built (``"auto"``, default).
         :attr:`core` says which one runs.
+    key : bytes, optional
+        The link key its firmware was "built" with (:data:`~fishlab.hardware.link.KEY_LEN`
+        bytes): the authenticated mode. None: unauthenticated.
     """
 
     def __init__(self, robot: RobotParams | None = None, clock: Clock | None = None, state0=None,
                  watchdog_timeout: float = WATCHDOG_TIMEOUT, camera_options: dict | None = None,
-                 core: str = "auto"):  # fmt: skip
+                 core: str = "auto", key: bytes | None = None):  # fmt: skip
         self.robot = robot if robot is not None else RobotParams.paper()
         self.clock = clock if clock is not None else RealClock()
         if not (math.isfinite(watchdog_timeout) and watchdog_timeout > 0):
@@ -190,7 +196,9 @@ class RobotEmulator:
         if x0.shape != (6,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"state0 must be 6 finite numbers, got {state0!r}")
         #: The firmware core (:class:`~fishlab.hardware.firmware.FirmwareCore` or ``FirmwareModel``).
-        self.firmware = make_core(core, self.robot, self.watchdog_timeout)
+        self.firmware = make_core(core, self.robot, self.watchdog_timeout, key=key)
+        #: True when the firmware runs in the authenticated mode.
+        self.authenticated = key is not None
         #: ``"c"`` or ``"python"``: which firmware core runs.
         self.core = self.firmware.core
         #: Status frames written to the host.
@@ -201,6 +209,7 @@ class RobotEmulator:
         self._t0 = t0
         self._core_us = 0  # clock time the firmware core has reached, us since t0
         self.servo_log: list[ServoEvent] = [ServoEvent(t0, self._neutral, "start", None, t0)]
+        self._at_rest_stops = 0  # 1 once the first stop found the servos at rest since the start
         self._seg_t0 = t0
         self._seg_pair = self._neutral
         self._traj = Trajectory(np.array([t0]), x0[None, :].copy())
@@ -277,9 +286,16 @@ class RobotEmulator:
             pass
 
     def _apply(self, cmd: Command, now: float) -> None:
-        """Turn a frame the firmware obeyed into servo beats (the plant's input)."""
+        """Turn a frame the firmware obeyed into servo beats (the plant's input).
+
+        A host's first frame is a stop (:meth:`fishlab.hardware.link.RobotLink.handshake`):
+        while the servos are still at rest since the start it changes nothing they do and is no
+        :class:`ServoEvent`."""
         if cmd.stop:
-            self._switch(now, self._neutral, "stop", cmd.seq)
+            if len(self.servo_log) == 1 and self._at_rest_stops == 0:  # the first, at rest since the start
+                self._at_rest_stops = 1
+            else:
+                self._switch(now, self._neutral, "stop", cmd.seq)
             self._last_valid = None
             return
         cmd = accept_on_robot(cmd, self.robot)  # the firmware obeyed it: within the limits
@@ -342,6 +358,8 @@ class RobotEmulator:
             obeyed = self.firmware.feed(b"".join(chunks))
             for cmd in obeyed:
                 self._apply(cmd, now)
+            if obeyed:
+                self._watchdog(now)  # a new session is answered at once (a status frame due now)
             return obeyed
 
     def start(self) -> RobotEmulator:

@@ -1135,11 +1135,12 @@ class RobotCheckError(LinkError):
 class SessionStart:
     """What :meth:`RobotLink.handshake` found: the robot's first status frame echoing this
     link's epoch (its counters are the session's baseline), the latest limits frame (None when
-    none came), and the epoch."""
+    none came), the epoch, and every status frame read meanwhile (oldest first)."""
 
     status: Status
     limits: LimitsReport | None
     epoch: int
+    received: tuple = ()
 
 
 def _ahead(a: int, b: int) -> bool:
@@ -1345,14 +1346,14 @@ class RobotLink:
             The port is down.
         """
         wait = time.sleep if wait is None else wait
+        seen: list[Status] = []
         if self.key is not None:
-            first = self._await(lambda st: True, timeout, wait)
+            first = self._await(lambda st: seen.append(st) or True, timeout, wait)
             if first is None:
                 raise RobotCheckError(self._silence("before the session's first frame", timeout))
             if first.session and not _ahead(self.epoch, first.epoch):
                 self.epoch = (first.epoch + 1) & 0xFFFFFFFF or 1  # ahead of the robot's
         self.stop()
-        seen: list[Status] = []
         start = self._await(lambda st: seen.append(st) or st.epoch == self.epoch, timeout, wait)
         if start is None:
             if seen:
@@ -1377,16 +1378,19 @@ class RobotLink:
                 f"robot limits differ: its firmware was built from other limits than {self.robot.source}: "
                 f"{what}; no command sent (rebuild the firmware from this file, or give the session the "
                 "robot's file)")  # fmt: skip
+        seen += self.poll_status()  # (the limits frame came with statuses, if any)
         return SessionStart(start, report if report is not None and report.epoch == self.epoch else None,
-                            self.epoch)  # fmt: skip
+                            self.epoch, tuple(seen))  # fmt: skip
 
     def _await(self, want, timeout: float, wait) -> Status | None:
         """The first status frame received for which ``want(status)`` holds, within ``timeout``
         s of wall time (None when none)."""
         deadline = time.monotonic() + timeout
         while True:
-            for status in self.poll_status():
+            statuses = self.poll_status()
+            for k, status in enumerate(statuses):
                 if want(status):
+                    self.decoder.statuses[:0] = statuses[k + 1 :]  # the later ones stay to be taken
                     return status
             if time.monotonic() >= deadline:
                 return None
@@ -1523,16 +1527,17 @@ class StatusMonitor:
 
     def overdue(self, t: float) -> str | None:
         """A stop reason when the oldest frame not yet taken was sent ``obey_within`` s or more
-        before session time ``t``, else None."""
+        before session time ``t`` and the robot has reported since (a status frame received
+        after it: the robot talks, but did not take it), else None. A robot that went silent
+        is the session's ``status_timeout`` failsafe."""
         if not self._pending or t - self._pending[0][1] < self.obey_within - 1e-9:
             return None
         seq, sent = self._pending[0]
-        if self.last is None:
-            seen = "no status frame since"
-        else:
-            tl, st = self.last
-            seen = (f"its last status, t = {tl:.2f} s: last_seq {st.last_seq}, fins {st.fin_state_name}, "
-                    f"{st.accepted} obeyed")  # fmt: skip
+        if self.last is None or self.last[0] <= sent:
+            return None
+        tl, st = self.last
+        seen = (f"its last status, t = {tl:.2f} s: last_seq {st.last_seq}, fins {st.fin_state_name}, "
+                f"{st.accepted} obeyed")  # fmt: skip
         return (f"robot not obeying: frame {seq} sent at t = {sent:.2f} s not taken within t_s = "
                 f"{self.obey_within:g} s ({seen})")
 

@@ -22,9 +22,19 @@ Failsafes (settings in ``data/live.toml``):
   stale the estimate is the observer's prediction and the check keeps a disc around it inside
   the walls, growing with the staleness (:meth:`Session.uncertainty`, from ``max_speed``);
 * the link down (a write fails or the port disappears): the session stops with a message;
+* before the first fin command the host listens (:meth:`fishlab.hardware.link.RobotLink.handshake`):
+  it sends a stop frame and waits for a status frame echoing its session epoch, whose limits
+  fingerprint must be its robot file's (else ``"robot limits differ: ..."``, naming the limits,
+  and no command is sent); with a link key configured (``$FISHLAB_LINK_KEY_FILE`` or ``[link]
+  key_file`` in ``data/live.toml``) every frame carries a MAC and an unauthenticated robot is
+  refused;
 * no status frame from the robot (protocol v2, 4 Hz) for ``status_timeout`` (1 s): a stop frame
   is sent and the session stops (``"robot silent: ..."``); the status frames are logged
   (``status.csv`` beside ``log.csv``);
+* what the status frames say (:class:`fishlab.hardware.link.StatusMonitor`): another epoch than
+  the session's (``"foreign epoch: ..."``), a rising ``stale`` (``"stale frames: ..."``) or
+  ``rejected`` count (``"robot refusing commands: ..."``), or a frame not taken one ``t_s``
+  after it was sent (``"robot not obeying: ..."``) stop the session after a stop frame;
 * a stalled loop does not burst: control steps missed by more than a frame are skipped (and
   logged), the next command goes at the next step boundary; frames missed are skipped too;
 * no NaN is ever sent: :class:`fishlab.hardware.link.Command` refuses non-finite values, and a command
@@ -54,9 +64,12 @@ from pathlib import Path
 import numpy as np
 
 from fishlab.config import Bound, ParameterError, check_bounds, schema_keys, sessions_root
-from fishlab.params import RobotParams, data_path, load_toml_table
+from fishlab.params import RobotParams, data_path
 
 __all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "live_scores", "stopping_distance"]
+
+#: The strict reader's schema of data/live.toml beside the numbers of :data:`_SCHEMA`.
+_LINK_KINDS = {"key_file": str}
 
 _SCHEMA = {
     "failsafe": {
@@ -103,6 +116,7 @@ class LiveConfig:
     frame_timeout: float = 0.25
     max_speed: float = 0.1
     status_timeout: float = 1.0
+    key_file: str = ""
     source: str = "<LiveConfig>"
 
     def __post_init__(self):
@@ -121,22 +135,40 @@ class LiveConfig:
                 f"{self.source}: [failsafe] coast_speed_floor = {self.coast_speed_floor!r} must be < "
                 f"max_speed = {self.max_speed!r} m/s"
             )
+        if not isinstance(self.key_file, str):
+            raise ParameterError(f"{self.source}: [link] key_file = {self.key_file!r} must be a path string")
 
     @classmethod
     def from_toml(cls, path) -> LiveConfig:
         """Load and validate a file laid out like ``data/live.toml``; ``t_s`` is the experiment's
         (``[timing] control_period`` of ``data/experiment.toml``) and the frame rate the camera's
         (``[camera] frame_rate`` of ``data/observer.toml``), their one sources."""
+        from fishlab.config import read_toml_strict
         from fishlab.identification.observer import CameraModel
         from fishlab.settings import experiment_config
 
-        values = load_toml_table(Path(path), _SCHEMA)
+        kinds = {sec: dict.fromkeys(keys, float) for sec, keys in _SCHEMA.items()} | {"link": _LINK_KINDS}
+        raw = read_toml_strict(Path(path), kinds)
+        values = {name: float(raw[sec][key]) for sec, keys in _SCHEMA.items() for key, name in keys.items()}
+        key_file = raw["link"]["key_file"]
+        if key_file.strip() and key_file.strip().lower() != "none":  # relative to the file's folder
+            key_file = str(Path(path).parent / Path(key_file).expanduser())
         return cls(
             **values,
             sample_time=experiment_config().control_period,
             frame_rate=CameraModel.default().frame_rate,
+            key_file=key_file,
             source=str(path),
         )
+
+    def link_key(self) -> tuple[bytes | None, Path | None]:
+        """The link key of live sessions and its file: ``$FISHLAB_LINK_KEY_FILE``, else ``[link]
+        key_file`` (:func:`fishlab.hardware.link.configured_key_file`), read with
+        :func:`~fishlab.hardware.link.load_key`; ``(None, None)`` when neither is set."""
+        from fishlab.hardware.link import configured_key_file, load_key
+
+        path = configured_key_file(self.key_file)
+        return (None, None) if path is None else (load_key(path), path)
 
     @classmethod
     def default(cls) -> LiveConfig:
@@ -172,11 +204,17 @@ class SessionResult:
     reason : str
         ``"completed"``, ``"stopped by user"``, ``"interrupted"``, ``"markers lost"`` (with the
         camera fault in brackets when the camera was out, e.g. ``"markers lost (camera frozen)"``),
-        ``"leaving the tank"``, ``"link down: ..."``, ``"robot silent: ..."`` or ``"error: ..."``.
+        ``"leaving the tank"``, ``"link down: ..."``, ``"robot silent: ..."``, what the robot's
+        answers showed (``"robot limits differ: ..."``, ``"robot not listening: ..."``, ``"robot
+        unauthenticated: ..."``, ``"robot authentication failed: ..."``, ``"robot authenticated,
+        this host is not: ..."`` before the first command; ``"foreign epoch: ..."``, ``"stale
+        frames: ..."``, ``"robot refusing commands: ..."``, ``"robot not obeying: ..."`` during
+        the session) or ``"error: ..."``.
     log_dir : Path or None
     t, true_state, estimate, reference, commands : arrays (see :class:`Session`)
     neutral_events : list of (t_start, t_end) intervals with fins neutral because markers were missing
-    sent : int, frames sent to the robot (commands and stops)
+    sent : int, frames sent to the robot by the loop (commands and stops; the handshake's stop
+        frame before the first command is not counted)
     statuses : list of (t, Status) robot status frames received (session time in s)
     camera_faults : list of [t_start, t_end or None, kind] camera outages, kind ``"frozen"`` (the
         same frame again), ``"no frames"`` (``read()`` returned None) or ``"blocked"`` (``read()``
@@ -185,6 +223,9 @@ class SessionResult:
         not replayed; also ``steps_skipped`` in the log's flags
     skipped_frames : int, frames skipped in real time because the loop was a period late or more
     cleanup_errors : list of str, steps of the clean-up that failed (each step runs regardless)
+    start : fishlab.hardware.link.SessionStart or None, what the robot answered before the first
+        command (its first status echoing the epoch, its limits); None when it did not
+    authenticated : bool, the session's frames carried a MAC (a link key was configured)
     """
 
     reason: str = "not started"
@@ -202,6 +243,8 @@ class SessionResult:
     skipped_steps: list = field(default_factory=list)
     skipped_frames: int = 0
     cleanup_errors: list = field(default_factory=list)
+    start: object = None
+    authenticated: bool = False
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The samples as arrays (``true_state`` only with the emulator)."""
@@ -525,6 +568,24 @@ def _check_arguments(port, camera, robot, clock, realtime, initial_state, config
             )
 
 
+def _session_key(key, config: LiveConfig) -> tuple[bytes | None, Path | None]:
+    """``Session(key=...)``: ``(key bytes or None, the file or None)``; ValueError /
+    ParameterError naming the argument or the file."""
+    from fishlab.hardware.link import KEY_LEN, load_key
+
+    if isinstance(key, str) and key == "config":
+        return config.link_key()
+    if key is None:
+        return None, None
+    if isinstance(key, bytes | bytearray):
+        if len(key) != KEY_LEN:
+            raise ValueError(f"Session: key must be {KEY_LEN} bytes, got {len(key)}")
+        return bytes(key), None
+    if isinstance(key, str | os.PathLike):
+        return load_key(key), Path(key)
+    raise ValueError(f"Session: key = {key!r} must be 'config', None, {KEY_LEN} bytes or a key file path")
+
+
 @dataclass
 class _Resources:
     """What a session has opened so far (closed by :meth:`Session._close`)."""
@@ -578,6 +639,13 @@ class Session:
         (e.g. ``camera_options``).
     speed : float
         With the emulator in real time: run the shared clock this many times faster than the wall.
+    key : "config", None, bytes or path
+        The link key (authenticated frames, ``firmware/PROTOCOL.md``): ``"config"`` (default)
+        the one configured, ``$FISHLAB_LINK_KEY_FILE`` or ``[link] key_file`` of
+        ``data/live.toml`` (none when neither is set); None: no key; the 32 key bytes; or a key
+        file (:func:`fishlab.hardware.link.load_key`). With a key the session refuses a robot
+        whose frames carry no valid MAC. The built-in emulator gets the same key (unless
+        ``emulator_options`` says ``key``), as a robot built with it.
     """
 
     def __init__(
@@ -596,6 +664,7 @@ class Session:
         view=None,
         emulator_options: dict | None = None,
         speed: float = 1.0,
+        key="config",
     ):
         from fishlab.reference import paper_reference
 
@@ -603,6 +672,8 @@ class Session:
                          emulator_options, speed)  # fmt: skip
         self.robot = robot if robot is not None else RobotParams.paper()
         self.config = config if config is not None else LiveConfig.default()
+        #: The link key (None: unauthenticated frames) and the file it came from.
+        self.key, self.key_file = _session_key(key, self.config)
         self.reference = reference if reference is not None else paper_reference()
         self.view = view
         self.log_root = _check_log_root(log_root)
@@ -624,6 +695,7 @@ class Session:
         self._clock = clock
         self._stop_event = threading.Event()
         self._stop_reason: str | None = None
+        self._monitor = None  # fishlab.hardware.link.StatusMonitor of the running session
         self._thread: threading.Thread | None = None
         self._background_guard: _BackgroundSignalGuard | None = None
         self.result = SessionResult()
@@ -654,9 +726,11 @@ class Session:
         from fishlab.hardware.link import RobotLink
 
         clock = self._clock
+        self._monitor = None
         if self.hardware:
             res.clock = clock if clock is not None else RealClock()
-            res.link = RobotLink(self._port, robot=self.robot)  # first: refuses a port in use
+            res.link = RobotLink(self._port, robot=self.robot, key=self.key)  # first: refuses a port in use
+            self._listen(res.link)
             camera = self._camera
             if camera is None:
                 from fishlab.hardware.camera import VideoCamera
@@ -672,10 +746,12 @@ class Session:
         if state0 is None:
             ref0 = self.reference.sample(0.0)
             state0 = [ref0.X_r, ref0.Y_r, ref0.psi_r, 0.0, 0.0, 0.0]
-        self.emulator = RobotEmulator(robot=self.robot, clock=clock, state0=state0, **self._emulator_options)
+        options = {"key": self.key, **self._emulator_options}  # the emulated robot has the session's key
+        self.emulator = RobotEmulator(robot=self.robot, clock=clock, state0=state0, **options)
         if self.realtime:
             self.emulator.start()
-        res.link = RobotLink(self.emulator.port, robot=self.robot)
+        res.link = RobotLink(self.emulator.port, robot=self.robot, key=self.key)
+        self._listen(res.link)
         camera = self._camera
         if camera is None:
             camera = self.emulator.camera
@@ -684,6 +760,30 @@ class Session:
             if not callable(getattr(camera, "read", None)):
                 raise ValueError(f"Session: the camera factory returned {camera!r}, which has no read()")
         res.camera = camera
+
+    def _listen(self, link) -> None:
+        """The start of the session on the link (:meth:`RobotLink.handshake`): a stop frame, the
+        robot's answer echoing the epoch with this robot file's limits, in the link's
+        authentication mode; then the :class:`~fishlab.hardware.link.StatusMonitor` that reads
+        every later status frame. Raises :class:`~fishlab.hardware.link.RobotCheckError` (the
+        session's stop reason) when the robot is not one to command."""
+        from fishlab.hardware.link import StatusMonitor
+
+        result = self.result
+        result.authenticated = link.authenticated
+        wait = None
+        if self.emulator is not None and not self.realtime:
+            wait = lambda seconds: self.emulator.poll(timeout=seconds)  # noqa: E731 (the robot runs)
+        try:
+            start = link.handshake(timeout=self.config.status_timeout, wait=wait)
+        finally:
+            self._deliver()
+        # the status frames read by the handshake, logged at the loop's first check (session time 0)
+        self._early_statuses = list(start.received)
+        result.start = start
+        self._monitor = StatusMonitor(start, obey_within=self.config.sample_time)
+        self._seen_seq = link.next_seq
+        self._check_t = 0.0
 
     def _header(self, tracker) -> dict:
         from dataclasses import asdict
@@ -703,11 +803,25 @@ class Session:
             "reference": repr(self.reference)[:500],
             "started_unix": time.time(),
             "speed": self.speed,
+            "link": self._link_header(),
         }
         gains = getattr(self.controller, "gains", None)
         if gains is not None:
             header["gains"] = {k: v for k, v in asdict(gains).items() if isinstance(v, int | float | str)}
         return header
+
+    def _link_header(self) -> dict:
+        """The link's start for the log header: epoch, authentication, the robot's answer."""
+        start = self.result.start
+        out = {"authenticated": self.key is not None,
+               "key_file": None if self.key_file is None else str(self.key_file)}  # fmt: skip
+        if start is not None:
+            out |= {"epoch": start.epoch, "robot_fingerprint": start.status.fingerprint,
+                    "robot_uptime_s": start.status.uptime,
+                    "robot_auth_failures": start.status.auth_failures}  # fmt: skip
+            if start.limits is not None:
+                out["robot_limits"] = {n: getattr(start.limits.limits, n) for n in start.limits.limits.FIELDS}
+        return out
 
     # --- failsafe geometry -----------------------------------------------------------------
     def uncertainty(self, speed: float, staleness: float, moving: float | None = None) -> float:
@@ -772,7 +886,7 @@ class Session:
         return self._run(duration, log, fresh=True)
 
     def _run(self, duration: float, log: bool, fresh: bool) -> SessionResult:
-        from fishlab.hardware.link import LinkError
+        from fishlab.hardware.link import LinkError, RobotCheckError
 
         if fresh:  # (start() resets these before its thread runs, so an early stop() is kept)
             self._stop_event.clear()
@@ -789,6 +903,8 @@ class Session:
                 result.reason = "interrupted"
             except _Signalled as exc:
                 result.reason = f"interrupted by {exc.name}"
+            except RobotCheckError as exc:  # the robot's answer at the start: no command was sent
+                result.reason = str(exc)
             except LinkError as exc:
                 result.reason = f"link down: {exc}"
                 if not res.looping:
@@ -963,8 +1079,26 @@ class Session:
                 clock.sleep(t0 + frame_index * frame_dt - clock.now())
 
     def _robot_silent(self, link, t, session_log, result) -> bool:
-        """Take the robot's status frames (logged); True, after a stop frame, when none has
-        arrived for ``status_timeout`` s (the robot or its radio is gone)."""
+        """Take the robot's status frames (logged) and read what they say; True, after a stop
+        frame, when the session must stop (``result.reason`` says why): no status frame has
+        arrived for ``status_timeout`` s (the robot or its radio is gone), or the
+        :class:`~fishlab.hardware.link.StatusMonitor` found a foreign epoch, a rising ``stale``
+        or ``rejected`` count, or a frame not taken one ``t_s`` after it was sent.
+
+        The frames the link sent since the previous call (its sequence numbers) are dated at
+        that call's session time: the loop checks at the top of an iteration and sends later in
+        it, at the same ``t``."""
+        monitor = self._monitor
+        if monitor is not None:
+            while self._seen_seq != link.next_seq:
+                monitor.sent(self._seen_seq, self._check_t)
+                self._seen_seq = (self._seen_seq + 1) & 0xFFFF
+            self._check_t = t
+        early, self._early_statuses = getattr(self, "_early_statuses", []), []
+        for status in early:  # read by the handshake, before the first check
+            result.statuses.append((0.0, status))
+            if session_log is not None:
+                session_log.append_status({"t": 0.0, **status.as_row()})
         sent = 0  # status frames the simulated robot has written so far
         if self.emulator is not None and not self.realtime:
             self.emulator.poll()  # the simulated robot runs (and reports) at session time
@@ -980,15 +1114,25 @@ class Session:
                 result.statuses.append((t, status))
                 if session_log is not None:
                     session_log.append_status({"t": t, **status.as_row()})
+                reason = monitor.check(status, t) if monitor is not None else None
+                if reason is not None:
+                    return self._stop_for(link, result, reason)
+            reason = monitor.overdue(t) if monitor is not None else None
+            if reason is not None:
+                return self._stop_for(link, result, reason)
             silent = t - getattr(self, "_last_status_t", 0.0)
             if silent < self.config.status_timeout:
                 return False
             if attempt == 0 and self.realtime:
                 time.sleep(0.1)  # this loop may have stalled (a slow step): let pending bytes in
+        return self._stop_for(link, result, f"robot silent: no status frame for {silent:.2f} s")
+
+    def _stop_for(self, link, result, reason: str) -> bool:
+        """Send a stop frame (the fins to neutral), set ``result.reason``; returns True."""
         link.stop()
         result.sent += 1
         self._deliver()
-        result.reason = f"robot silent: no status frame for {silent:.2f} s"
+        result.reason = reason
         return True
 
     def _deliver(self) -> None:
