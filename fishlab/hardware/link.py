@@ -1512,16 +1512,19 @@ class StatusMonitor:
             return (f"foreign epoch: the robot's status at t = {t:.2f} s follows {who}, not this session's "
                     f"{self.epoch:#010x}")  # fmt: skip
         base = self._base
-        stale = _counter_rise(status.stale, base.stale)
-        if stale:
-            return (f"stale frames: the robot's stale count rose by {stale} ({base.stale} -> {status.stale}) "
-                    f"by t = {t:.2f} s: it ignored frames as duplicates, old, or of a retired epoch "
-                    "(a replay or a second host on the channel)")  # fmt: skip
+        reasons = []
         rejected = _counter_rise(status.rejected, base.rejected)
         if rejected:
-            return (f"robot refusing commands: its rejected count rose by {rejected} ({base.rejected} -> "
-                    f"{status.rejected}) by t = {t:.2f} s: frames outside the protocol bounds or its "
-                    "limits")  # fmt: skip
+            reasons.append(f"robot refusing commands: its rejected count rose by {rejected} "
+                           f"({base.rejected} -> {status.rejected}) by t = {t:.2f} s: frames outside the "
+                           "protocol bounds or its limits")  # fmt: skip
+        stale = _counter_rise(status.stale, base.stale)
+        if stale:
+            reasons.append(f"stale frames: the robot's stale count rose by {stale} ({base.stale} -> "
+                           f"{status.stale}) by t = {t:.2f} s: it ignored frames as duplicates, old, or of "
+                           "a retired epoch (a replay or a second host on the channel)")  # fmt: skip
+        if reasons:
+            return "; ".join(reasons)
         self._pending = [(seq, ts) for seq, ts in self._pending if (status.last_seq - seq) & 0xFFFF >= 0x8000]
         return None
 
