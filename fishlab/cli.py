@@ -78,6 +78,19 @@ def _robot(args):
         raise UsageError(f"--robot {args.robot}: {exc}") from None
 
 
+def _key_option(args) -> tuple[bytes | None, Path | None]:
+    """``--key-file``: the link key and its file; default the configured one
+    (``$FISHLAB_LINK_KEY_FILE``, else ``[link] key_file`` of data/live.toml); ``none``: no key."""
+    from fishlab.hardware.link import load_key
+    from fishlab.hardware.live import LiveConfig
+
+    if args.key_file is None:
+        return LiveConfig.default().link_key()
+    if args.key_file.strip().lower() == "none":
+        return None, None
+    return load_key(args.key_file), Path(args.key_file)
+
+
 def _writable_folder(flag: str, path) -> Path:
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -240,12 +253,13 @@ def _emulate(args) -> int:
         _duration("--duration", args.duration, MAX_LIVE_DURATION)
     _bounded("--status-every", args.status_every, 0.0, 3600.0, "s", lo_open=True)
     state0 = [args.x, args.y, math.radians(args.psi_deg), 0.0, 0.0, 0.0]
+    key, key_file = _key_option(args)
     signals = _StopSignals()
     reason, served, st, sent = "interrupted", 0.0, None, 0
     with signals:
         try:
-            with RobotEmulator(robot, RealClock(), state0=state0).start() as emu:
-                reason, served = _serve_emulator(emu, args)
+            with RobotEmulator(robot, RealClock(), state0=state0, key=key).start() as emu:
+                reason, served = _serve_emulator(emu, args, key_file)
                 st, sent = emu.firmware.status(), emu.status_frames_sent
         except KeyboardInterrupt:
             reason = "interrupted"
@@ -256,20 +270,22 @@ def _emulate(args) -> int:
     else:
         print(f"ended: {reason} after {served:.1f} s; the robot obeyed {st['accepted']} frames "
               f"({st['rejected']} refused, {st['stale']} stale, {st['crc_errors']} crc errors, "
-              f"{st['malformed']} malformed) and sent {sent} status frames; emulator closed",
-              flush=True)  # fmt: skip
+              f"{st['malformed']} malformed, {st['auth_failures']} failing authentication) and sent {sent} "
+              "status frames; emulator closed", flush=True)  # fmt: skip
     signals.end_by_signal()  # SIGTERM/SIGHUP: the process now ends by it, as it would have
     return 0
 
 
-def _serve_emulator(emu, args) -> tuple[str, float]:
+def _serve_emulator(emu, args, key_file) -> tuple[str, float]:
     """Print the port and a status line every --status-every s until --duration or a stop;
     returns (why it ended, s served)."""
     print(f"robot emulator on {emu.port}", flush=True)
+    mode = f"authenticated with the link key {key_file}" if emu.authenticated else "unauthenticated"
     print(f"radio link only: connect with fishlab.link.RobotLink({emu.port!r}); Ctrl-C stops.\n"
           "Its rendered camera lives in this process, so another process cannot close the loop "
           "around it:\nfor a live session with the emulated robot and its camera run `fishlab live` "
-          f"(no --port; it starts its own emulator). Firmware core: {emu.core}.", flush=True)  # fmt: skip
+          f"(no --port; it starts its own emulator). Firmware core: {emu.core}; frames {mode}.",
+          flush=True)  # fmt: skip
     started = time.monotonic()
     end = None if args.duration is None else started + args.duration
     try:
@@ -482,12 +498,14 @@ def _run_live(args, robot, log_root, scaling, camera, holder, signals):
         holder["status"] = StatusLine(ref, tank_size, link_stats=lambda: _link_stats(holder.get("session")))
         return holder["status"]
 
+    key, key_file = _key_option(args)
     session = Session(controller=args.controller, reference=reference, port=args.port, camera=camera,
                       robot=robot, scaling=scaling, clock=clock, realtime=True if args.port else False,
-                      log_root=log_root, view=view)  # fmt: skip
+                      log_root=log_root, view=view, key=key)  # fmt: skip
     holder["session"] = session
     mode = "robot on " + args.port if args.port else ("emulator, simulated clock" if args.fast
                                                       else f"emulator at {args.speed:g}x real time")
+    mode += f", authenticated frames (link key {key_file})" if key is not None else ""
     print(f"fishlab live: {mode}, {args.controller}, reference {args.reference}, {args.duration:g} s",
           flush=True)  # fmt: skip
     # from here a signal is only recorded: the session installs its own handlers for its run, stops
@@ -588,6 +606,10 @@ def _add_sweep_parser(sub) -> None:
     p.set_defaults(func=_sweep)
 
 
+_KEY_HELP = ("link key file: authenticated frames (firmware/PROTOCOL.md); 'none': unauthenticated "
+             "(default: $FISHLAB_LINK_KEY_FILE, else [link] key_file of data/live.toml)")
+
+
 # --- the parser --------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``fishlab`` command."""
@@ -638,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--psi-deg", type=float, default=0.0, help="initial heading (deg)")
     p.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until Ctrl-C)")
     p.add_argument("--status-every", type=float, default=1.0, help="seconds between status lines")
+    p.add_argument("--key-file", default=None, help=_KEY_HELP)
     p.set_defaults(func=_emulate)
 
     p = command("live", "live tracking session (real robot with --port, else the built-in emulator)")
@@ -658,6 +681,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="emulator only: session time runs this many times faster than the wall clock")
     p.add_argument("--fast", action="store_true", help="emulator only: simulated clock, as fast as possible")
     p.add_argument("--log-root", default=None, help="folder of session logs (default: data/sessions)")
+    p.add_argument("--key-file", default=None, help=_KEY_HELP)
     p.set_defaults(func=_live)
     return parser
 

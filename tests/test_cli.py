@@ -213,3 +213,19 @@ def test_emulate_prints_its_closing_line_after_sigterm(tmp_path):
     assert proc.returncode == -signal.SIGTERM
     assert last.startswith("ended: interrupted by SIGTERM after ") and last.endswith("emulator closed")
     assert "Traceback" not in err.read_text()
+
+
+def test_live_and_emulate_take_a_link_key_file(capsys, tmp_path, monkeypatch):
+    from fishlab.hardware.link import new_key_file
+
+    monkeypatch.delenv("FISHLAB_LINK_KEY_FILE", raising=False)
+    key = new_key_file(tmp_path / "robot.key")
+    assert main(["live", "--fast", "--duration", "1", "--controller", "pid", "--key-file", str(key),
+                 "--log-root", str(tmp_path / "logs")]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert f"authenticated frames (link key {key})" in out and "ended: completed" in out
+    key.chmod(0o644)
+    err = _error(capsys, ["live", "--fast", "--duration", "1", "--key-file", str(key)])
+    assert str(key) in err and "chmod 600" in err
+    assert main(["emulate", "--duration", "0.3", "--key-file", "none"]) == 0
+    assert "frames unauthenticated" in capsys.readouterr().out
