@@ -28,17 +28,21 @@ offset bytes  field
 ====== ====== ==========================================================================
 0      1      protocol version ``0x02`` (:data:`VERSION`)
 1      1      type: ``0x01`` fin command (host -> robot, 10-byte payload), ``0x02`` stop
-              (host -> robot, no payload), ``0x81`` status (robot -> host, 23-byte payload)
-2      4      session epoch, uint32: chosen at random by the host per session (a
-              :class:`RobotLink`); a status frame carries the epoch the robot follows (0
-              before any host)
+              (host -> robot, no payload), ``0x81`` status (robot -> host, 29-byte payload),
+              ``0x82`` limits (robot -> host, 28-byte payload); bit 6 (:data:`TYPE_AUTH`)
+              set: an authenticated frame
+2      4      session epoch, uint32: chosen by the host per session (a :class:`RobotLink`);
+              a robot frame carries the epoch the robot follows (0 before any host)
 6      2      sequence number, uint16: incremented by the sender per frame, wraps at 65536
 8      n      payload (below); its length is fixed by the type
-8+n    2      CRC-16/CCITT-FALSE over bytes 0 .. 7+n
+8+n    8      authenticated frames only: the MAC (:func:`frame_mac`, keyed BLAKE2s) of
+              bytes 0 .. 7+n
+end-2  2      CRC-16/CCITT-FALSE over every byte before it
 ====== ====== ==========================================================================
 
 Sizes on the wire (delimiters included): fin command 23 bytes (raw 20), stop 13 (raw 10),
-status 36 (raw 33). A receiver drops a run of more than 40 non-zero bytes whole.
+status 42 (raw 39), limits 41 (raw 38); authenticated frames 8 bytes more. The robot drops a
+run of more than 40 non-zero bytes whole, the host one of more than 48.
 
 Fin-command payload (type ``0x01``), five uint16 fixed-point fields:
 
@@ -74,7 +78,28 @@ offset bytes  field
 17     2      frames refused: out of the protocol bounds or this robot's limits
 19     2      stale frames: duplicates, older sequence numbers, an earlier epoch
 21     2      sequence numbers lost within the epoch
+23     2      frames failing authentication (a wrong MAC, none while the robot has a key, one
+              while it has none)
+25     4      limits fingerprint (:attr:`RobotLimits.fingerprint`: BLAKE2s, 4-byte digest, of
+              the robot-file limits the firmware was built with)
 ====== ====== ==========================================================================
+
+Limits payload (type ``0x82``, after every fourth status frame and the one that answers a new
+session): :meth:`RobotLimits.payload`, ten uint16 limits then two uint32 timings
+(:class:`LimitsReport`).
+
+Authenticated mode (``key=``; ``firmware/PROTOCOL.md`` has the reasons): every frame carries
+:func:`frame_mac`, keyed BLAKE2s with an 8-byte digest under the 32-byte link key, over header
+and payload; a receiver with a key takes only frames with a valid MAC (``missing_mac``,
+``bad_mac`` otherwise), one without a key none with a MAC (``unkeyed_mac``). The robot then
+takes a new session's epoch only when it is ahead of its current one. The key lives in a file
+outside the repository (:func:`load_key`, ``$FISHLAB_LINK_KEY_FILE`` or ``[link] key_file`` of
+``data/live.toml``).
+
+The host listens (:meth:`RobotLink.handshake`, :class:`StatusMonitor`): before the first fin
+command it waits for a status frame echoing its epoch and checks the robot's limits
+fingerprint against its robot file; during a session a foreign epoch, a rising ``stale`` or
+``rejected`` count, or a frame not taken within ``t_s`` stop it.
 
 CRC: CRC-16/CCITT-FALSE (polynomial 0x1021, initial value 0xFFFF, no reflection, no final
 XOR; check value ``0x29B1`` for the ASCII bytes ``"123456789"``), computed with
@@ -85,8 +110,9 @@ Ordering (what the robot obeys): the first valid frame sets the session epoch. I
 frame is obeyed only when its sequence number is ahead of the last one, ``0 < (seq - last) mod
 65536 < 32768``: a duplicate, or a late copy of a command sent before a stop, is never obeyed.
 A frame with a new epoch is a new host session (a host restart, numbering from 0 again): it is
-obeyed, the old epoch is retired (the robot remembers the last 4) and nothing is counted lost.
-Frames of a retired epoch are never obeyed.
+obeyed, the old epoch is retired (the robot remembers the last 4) and nothing is counted lost,
+and the robot answers at once with a status frame. Frames of a retired epoch are never obeyed
+(authenticated: a new epoch must be ahead of the current one).
 
 Values are checked three times: :class:`Command` refuses non-finite or out-of-range values (so
 a NaN never becomes bytes), every receiver refuses values outside the protocol bounds that
