@@ -3,7 +3,9 @@
 * :mod:`~fishlab.hardware.vision` — the red/blue marker tracker (OpenCV);
 * :mod:`~fishlab.hardware.camera` — frame sources: video devices and files, the synthetic camera;
 * :mod:`~fishlab.hardware.link` — the radio frame (protocol v2: COBS, CRC, session epoch, status
-  frames; v1 still decoded), its decoders, the port;
+  and limits frames, the authenticated mode's MAC; v1 still decoded), its decoders, the port,
+  the session's start (``RobotLink.handshake``) and what the status frames say
+  (``StatusMonitor``), link keys;
 * :mod:`~fishlab.hardware.firmware` — the robot's firmware core (``firmware/``, C through ctypes)
   and its Python specification;
 * :mod:`~fishlab.hardware.emulator` — a virtual robot behind a pseudo-terminal;
