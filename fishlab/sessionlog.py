@@ -42,6 +42,13 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("beat_time", "s", "time since the current fin beat started (phase of eq. 9); NaN if unknown"),
     ("solve_time", "s", "controller wall-clock time of the step that produced the command"),
     ("flags", "-", "bit mask, see FLAGS"),
+    ("latency", "s", "control steps: wall-clock time from the frame's read to the command written"),
+    ("X_fb", "m", "control steps: X the controller was given (the loop's feedback view)"),
+    ("Y_fb", "m", "control steps: Y the controller was given"),
+    ("psi_fb", "rad", "control steps: heading the controller was given (branch nearest psi_ref)"),
+    ("vx_fb", "m/s", "control steps: v_cx the controller was given"),
+    ("vy_fb", "m/s", "control steps: v_cy the controller was given"),
+    ("wz_fb", "rad/s", "control steps: omega_z the controller was given (these seven: NaN on other rows)"),
 )
 
 #: Bits of the ``flags`` column.
@@ -52,7 +59,8 @@ FLAGS = {
     "link_error": 8,  # the command could not be sent / was not acknowledged
     "new_command": 16,  # a new command was issued at this row (a control step)
     "camera_fault": 32,  # the camera repeated its frame, gave none, or its read blocked (an outage)
-    "steps_skipped": 64,  # the loop was late (a stall): control steps were skipped, not replayed
+    "steps_skipped": 64,  # control steps were wholly missed before this one (a stall), not replayed
+    "step_late": 128,  # this row's control step came more than a frame period after its boundary
 }
 
 _NAMES = tuple(c[0] for c in COLUMNS)

@@ -20,14 +20,18 @@ from pathlib import Path
 from fishlab.config import Bound, check_bounds, read_toml_strict, schema_keys
 from fishlab.params import ParameterError, data_path
 
-__all__ = ["ExperimentConfig", "LoopOptions", "FEEDBACK_MODES", "SAMPLING_MODES", "experiment_config",
-           "PAPER_SEGMENT_COUNT"]  # fmt: skip
+__all__ = ["ExperimentConfig", "LoopOptions", "PipelineLatency", "FEEDBACK_MODES", "SAMPLING_MODES",
+           "COMMAND_EFFECTS", "experiment_config", "PAPER_SEGMENT_COUNT"]  # fmt: skip
 
 #: What the controllers are given (:class:`LoopOptions` ``feedback``).
 FEEDBACK_MODES = ("beat_average", "beat_average_velocity", "instantaneous")
 #: Where in the fin beat the controller samples (:class:`LoopOptions` ``sampling``).
 SAMPLING_MODES = ("beat_start", "mid_beat")
-_LOOP_KEYS = {"feedback": str, "sampling": str, "latency": float, "walls": bool, "servo_model": bool}
+#: When a command that has reached the robot takes effect (:class:`LoopOptions` ``command_effect``).
+COMMAND_EFFECTS = ("on_arrival", "next_beat")
+# latency: a number of seconds or "pipeline" (checked in ExperimentConfig.from_toml)
+_LOOP_KEYS = {"feedback": str, "sampling": str, "latency": object, "command_effect": str, "walls": bool,
+              "servo_model": bool}  # fmt: skip
 _LOOP_SECTIONS = {"default": "loop", "paper_literal": "loop_paper_literal"}
 
 
@@ -50,12 +54,19 @@ class LoopOptions:
         after it (``"mid_beat"``).
     latency_s : float
         s, ``0 <= latency_s < t_s``: a command computed at ``t_k`` reaches the robot at
-        ``t_k + latency_s`` and takes effect at the first beat start at or after that, for one
-        whole beat (and each following beat until the next command).
+        ``t_k + latency_s``. The default loop's is the sum of the pipeline's parts
+        (:class:`PipelineLatency`, ``[pipeline_latency]``).
     walls : bool
         The plant's tank walls (:class:`fishlab.model.WallParams`).
     servo_model : bool
         The plant's rate-limited servos (:class:`fishlab.model.ServoParams`).
+    command_effect : {"on_arrival", "next_beat"}
+        When a command that has reached the robot takes effect. ``"on_arrival"`` (default): the
+        fin beat restarts at phase 0 on receipt and runs back to back until the next command, as
+        the firmware does (``firmware/``, :mod:`fishlab.hardware.emulator`); needs ``sampling =
+        "beat_start"`` (the beats then start ``latency_s`` after the samples). ``"next_beat"``: at
+        the first beat start at or after its arrival on the robot's running beat grid (the
+        earlier loop's rule: any latency in ``(0, T_p)`` is then a one-beat delay).
     source : str
         Where the values came from (error messages; not part of equality or the hash).
     """
@@ -65,6 +76,7 @@ class LoopOptions:
     latency_s: float
     walls: bool
     servo_model: bool
+    command_effect: str = "on_arrival"
     source: str = field(default="<LoopOptions>", compare=False)
 
     def __post_init__(self):
@@ -82,6 +94,12 @@ class LoopOptions:
         for name in ("walls", "servo_model"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, getattr(self, name), "must be true or false")
+        if self.command_effect not in COMMAND_EFFECTS:
+            fail("command_effect", self.command_effect, f"must be one of {COMMAND_EFFECTS}")
+        if self.command_effect == "on_arrival" and self.sampling != "beat_start":
+            fail("command_effect", self.command_effect,
+                 f"needs sampling = 'beat_start' (got {self.sampling!r}): a beat that restarts when its "
+                 "command arrives starts latency after the sample; use command_effect = 'next_beat'")
         object.__setattr__(self, "latency_s", float(lat))
 
     @classmethod
@@ -91,8 +109,9 @@ class LoopOptions:
 
     @classmethod
     def paper_literal(cls) -> LoopOptions:
-        """The earlier loop (instantaneous estimates, mid-beat samples, 0.35 s latency, no walls,
-        no servos): ``[loop_paper_literal]`` of ``data/experiment.toml``."""
+        """The earlier loop (instantaneous estimates, mid-beat samples, 0.35 s latency taking
+        effect at the next beat start, no walls, no servos): ``[loop_paper_literal]`` of
+        ``data/experiment.toml``."""
         return ExperimentConfig.default().loop_paper_literal
 
     def with_values(self, **changes) -> LoopOptions:
@@ -111,10 +130,77 @@ class LoopOptions:
                                  f"to be a whole number of beat periods T_p = {beat_period!r} s")
 
     def label(self) -> str:
-        """A short description, e.g. ``"beat_average, beat_start, latency 0 s, walls, servos"``."""
-        parts = [self.feedback, self.sampling, f"latency {self.latency_s:g} s",
+        """A short description, e.g. ``"beat_average, beat_start, latency 0.089 s on arrival, walls,
+        servos"``."""
+        effect = "on arrival" if self.command_effect == "on_arrival" else "at the next beat"
+        parts = [self.feedback, self.sampling, f"latency {self.latency_s:.3g} s {effect}",
                  "walls" if self.walls else "no walls", "servos" if self.servo_model else "eq. (9) fins"]
         return ", ".join(parts)
+
+
+_PIPELINE_KEYS = ("camera", "tracking", "compute", "command_frame_bytes", "baud",
+                  "packetization_chars", "air")  # fmt: skip
+_PIPELINE_BOUNDS = {
+    "camera": Bound(0, 0.5, "s"), "tracking": Bound(0, 0.5, "s"), "compute": Bound(0, 0.5, "s"),
+    "command_frame_bytes": Bound(1, 1000, "bytes", integer=True), "baud": Bound(300, 1e7, "baud"),
+    "packetization_chars": Bound(0, 1000, "chars"), "air": Bound(0, 0.5, "s"),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class PipelineLatency:
+    """The parts of the loop's command latency (``[pipeline_latency]`` of ``data/experiment.toml``).
+
+    From the camera frame a control step is computed at to the command in force on the robot:
+    the camera's delivery delay, tracking, computation (observer + controller + allocation) and
+    the radio frame (the host's serial line into its XBee, the air hop, the robot XBee's serial
+    line into the microcontroller, 10 bits a byte). Units: frames, s, bytes, baud, characters.
+
+    Attributes
+    ----------
+    camera, tracking, compute, air : float
+        s; ``camera`` is the camera's delivery delay after the exposure.
+    command_frame_bytes : int
+        Bytes of one command frame on the wire.
+    baud : float
+        The XBee's serial rate.
+    packetization_chars : float
+        The XBee's packetization timeout, in character times.
+    """
+
+    camera: float
+    tracking: float
+    compute: float
+    command_frame_bytes: int
+    baud: float
+    packetization_chars: float
+    air: float
+    source: str = field(default="<PipelineLatency>", compare=False)
+
+    def __post_init__(self):
+        values = {k: getattr(self, k) for k in _PIPELINE_KEYS}
+        for key, value in values.items():
+            if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value)):
+                raise ParameterError(
+                    f"{self.source}: [pipeline_latency] {key} = {value!r} must be a finite number")
+        check_bounds(self.source, values, _PIPELINE_BOUNDS,
+                     {k: f"[pipeline_latency] {k}" for k in _PIPELINE_KEYS})  # fmt: skip
+
+    @property
+    def radio(self) -> float:
+        """s, ``(2 command_frame_bytes + packetization_chars) 10 / baud + air``."""
+        return (2 * self.command_frame_bytes + self.packetization_chars) * 10.0 / self.baud + self.air
+
+    def parts(self) -> dict[str, float]:
+        """``{part: s}``: camera, tracking, compute, radio."""
+        return {"camera": self.camera, "tracking": self.tracking, "compute": self.compute,
+                "radio": self.radio}
+
+    @property
+    def total(self) -> float:
+        """s, the sum of :meth:`parts`: the default loop's ``latency_s``."""
+        return float(sum(self.parts().values()))
+
 
 #: Number of ``[paper_segment_N]`` sections (the five velocity steps of section IV-B).
 PAPER_SEGMENT_COUNT = 5
@@ -203,6 +289,8 @@ class ExperimentConfig:
     control_period : s, ``t_s``.
     loop, loop_paper_literal : LoopOptions, ``[loop]`` (the default loop) and
     ``[loop_paper_literal]`` (the earlier loop).
+    pipeline_latency : PipelineLatency, ``[pipeline_latency]``: a loop's ``latency = "pipeline"``
+    is its :attr:`PipelineLatency.total`.
     frame_noise_std : grey levels.  frame_blur_sigma : px (``measurement="frames"``).
     init_position_std : m.  init_heading_std : rad.
     steady_state_window : s.  bound_tolerance : rad (fins at the amplitude bound).  trials : -.
@@ -254,6 +342,7 @@ class ExperimentConfig:
     scaling_min_heldout_r2: float
     loop: LoopOptions
     loop_paper_literal: LoopOptions
+    pipeline_latency: PipelineLatency | None = None
     source: str = "<ExperimentConfig>"
 
     def __post_init__(self):
@@ -264,7 +353,7 @@ class ExperimentConfig:
             raise ParameterError(f"{self.source}: [{sec}] {key} = {shown!r} {bound}")
 
         for f in fields(self):
-            if f.name in ("source", "loop", "loop_paper_literal"):
+            if f.name in ("source", "loop", "loop_paper_literal", "pipeline_latency"):
                 continue
             if not math.isfinite(getattr(self, f.name)):
                 fail(f.name, "must be finite")
@@ -303,19 +392,33 @@ class ExperimentConfig:
 
         kinds = {sec: dict.fromkeys(keys, float) for sec, keys in _SCHEMA.items()}
         kinds |= {sec: dict(_LOOP_KEYS) for sec in _LOOP_SECTIONS.values()}
+        kinds["pipeline_latency"] = dict.fromkeys(_PIPELINE_KEYS, float)
         table = read_toml_strict(Path(path), kinds)
         values = {name: float(table[sec][key]) for sec, keys in _SCHEMA.items() for key, name in keys.items()}
         raw = dict(values)
         for name in _DEGREES:
             values[name] = math.radians(values[name])
         values["tank_length"], values["tank_width"] = load_camera_file()[0].tank_size
+        pipe = table["pipeline_latency"]
+        if pipe["command_frame_bytes"] != int(pipe["command_frame_bytes"]):
+            raise ParameterError(f"{path}: [pipeline_latency] command_frame_bytes = "
+                                 f"{pipe['command_frame_bytes']!r} must be a whole number of bytes")
+        pipeline = PipelineLatency(**{k: pipe[k] for k in _PIPELINE_KEYS if k != "command_frame_bytes"},
+                                   command_frame_bytes=int(pipe["command_frame_bytes"]),
+                                   source=str(path))  # fmt: skip
         loops = {}
         for name, sec in _LOOP_SECTIONS.items():
             t = table[sec]
+            latency = t["latency"]
+            if latency == "pipeline":
+                latency = pipeline.total
+            elif isinstance(latency, str | bool) or not isinstance(latency, int | float):
+                raise ParameterError(f"{path}: [{sec}] latency = {latency!r} must be a number of seconds or "
+                                     "\"pipeline\" (the sum of [pipeline_latency])")
             loops["loop" if name == "default" else "loop_paper_literal"] = LoopOptions(
-                t["feedback"], t["sampling"], t["latency"], t["walls"], t["servo_model"],
+                t["feedback"], t["sampling"], latency, t["walls"], t["servo_model"], t["command_effect"],
                 source=f"{path}: [{sec}]")
-        config = cls(**values, **loops, source=str(path))
+        config = cls(**values, **loops, pipeline_latency=pipeline, source=str(path))
         check_bounds(path, raw, _BOUNDS, schema_keys(_SCHEMA))
         return config
 

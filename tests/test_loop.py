@@ -166,13 +166,31 @@ def test_servo_slews_across_the_restart_of_eq9():
 def test_loop_options_are_frozen_hashable_and_from_the_file():
     cfg = experiment_config()
     assert cfg.loop == DEFAULT and cfg.loop_paper_literal == EARLIER
-    assert DEFAULT == LoopOptions("beat_average", "beat_start", 0.0, True, True)  # source not compared
-    assert EARLIER == LoopOptions("instantaneous", "mid_beat", 0.35, False, False)
-    assert len({DEFAULT, EARLIER, LoopOptions("beat_average", "beat_start", 0, True, True)}) == 2
+    pipeline = cfg.pipeline_latency.total
+    assert DEFAULT == LoopOptions("beat_average", "beat_start", pipeline, True, True, "on_arrival")  # not source
+    assert EARLIER == LoopOptions("instantaneous", "mid_beat", 0.35, False, False, "next_beat")
+    assert len({DEFAULT, EARLIER, LoopOptions("beat_average", "beat_start", pipeline, True, True)}) == 2
     with pytest.raises(AttributeError):
         DEFAULT.walls = False  # frozen
     assert DEFAULT.with_values(walls=False).walls is False
-    assert "latency 0 s" in DEFAULT.label()
+    assert f"latency {pipeline:.3g} s on arrival" in DEFAULT.label()
+    assert "latency 0.35 s at the next beat" in EARLIER.label()
+
+
+def test_the_default_latency_is_the_pipelines_parts():
+    from fishlab.hardware.link import Command, encode_command
+
+    pipe = experiment_config().pipeline_latency
+    parts = pipe.parts()
+    from fishlab.identification.observer import CameraModel
+
+    # the camera's delay is taken as one frame period at data/observer.toml's frame rate
+    assert parts["camera"] == pytest.approx(1 / CameraModel.default().frame_rate, abs=1e-4)
+    # the command frame on the wire is the encoder's, and crosses two 9600-baud serial lines
+    frame = encode_command(Command(seq=65535, amp_right=0.7, amp_left=0.7, zeta=3.5, epoch=255))
+    assert pipe.command_frame_bytes == len(frame)
+    assert parts["radio"] == pytest.approx((2 * len(frame) + 3) * 10 / 9600 + 0.001)
+    assert DEFAULT.latency_s == pytest.approx(sum(parts.values())) and 0.05 < DEFAULT.latency_s < 0.15
 
 
 @pytest.mark.parametrize(("changes", "match"), [
@@ -181,6 +199,8 @@ def test_loop_options_are_frozen_hashable_and_from_the_file():
     ({"latency_s": -0.1}, r"latency = -0.1 must be a finite number of seconds >= 0"),
     ({"latency_s": float("nan")}, "latency = nan"),
     ({"walls": 1}, r"walls = 1 must be true or false"),
+    ({"command_effect": "later"}, r"command_effect = 'later' must be one of"),
+    ({"sampling": "mid_beat"}, r"command_effect = 'on_arrival' needs sampling = 'beat_start'"),
 ])  # fmt: skip
 def test_loop_options_validation(changes, match):
     with pytest.raises(ParameterError, match=match):
@@ -189,7 +209,10 @@ def test_loop_options_validation(changes, match):
 
 @pytest.mark.parametrize(("old", "new", "match"), [
     ('sampling = "beat_start"', 'sampling = "end"', r"experiment.toml: \[loop\]: sampling = 'end' must be"),
-    ("latency = 0.0 ", "latency = 1.5 ", r"\[loop\] latency = 1.5 s must be < \[timing\] control_period"),
+    ('latency = "pipeline"', "latency = 1.5", r"\[loop\] latency = 1.5 s must be < \[timing\] control_period"),
+    ('latency = "pipeline"', 'latency = "fast"', r"\[loop\] latency = 'fast' must be a number of seconds or"),
+    ("baud = 9600 ", "baud = 10.0 ", r"\[pipeline_latency\] baud = 10.0 .*300"),
+    ("command_frame_bytes = 23 ", "command_frame_bytes = 23.5 ", r"command_frame_bytes = 23.5 must be a whole"),
     ("walls = true ", 'walls = "yes" ', r"\[loop\] walls = 'yes' has type str, expected bool"),
     ("latency = 0.35 ", "latency = -1.0 ", r"\[loop_paper_literal\]: latency = -1.0 must be"),
 ])  # fmt: skip
@@ -215,21 +238,57 @@ def test_beat_start_sampling_needs_whole_beats():
 X0 = np.array([1.0, 0.6, 0.3, 0.0, 0.0, 0.0])
 
 
+NEXT_BEAT = DEFAULT.with_values(command_effect="next_beat")
+
+
 @pytest.mark.parametrize(("loop", "delay"), [
-    (DEFAULT, 0.0),                                           # beat start, no latency
-    (DEFAULT.with_values(latency_s=0.35), 1.0),               # beat start: waits for the next beat
-    (DEFAULT.with_values(sampling="mid_beat"), 0.5),          # half a beat after the sample
+    (DEFAULT, DEFAULT.latency_s),                             # restarts the beat on arrival
+    (DEFAULT.with_values(latency_s=0.0), 0.0),
+    (DEFAULT.with_values(latency_s=0.35), 0.35),              # on arrival, whatever the latency
+    (NEXT_BEAT, 1.0),                                         # waits for the next beat start
+    (NEXT_BEAT.with_values(latency_s=0.35), 1.0),             # ... the same one-beat delay
+    (NEXT_BEAT.with_values(latency_s=0.0), 0.0),
+    (NEXT_BEAT.with_values(sampling="mid_beat", latency_s=0.0), 0.5),  # half a beat after the sample
     (EARLIER, 0.5),
 ])  # fmt: skip
 def test_sampling_phase_and_latency(loop, delay):
     spy = Spy()
     tr = run = sim.run_trial(spy, duration=6.0, initial_state=X0, measurement="exact", loop=loop)
     assert run.info["beat_phase"] == (0.0 if loop.sampling == "beat_start" else 0.5)
+    assert run.info["command_effect"] == loop.command_effect
     moving = tr.beat_commands[:, 0] > 0
     first = tr.beat_start[moving][0]
-    assert first == pytest.approx(delay)  # the first command (t = 0) takes effect after `delay`
+    t_first = spy.seen[0][0]  # the first step with a valid estimate (after the observer's warm-up)
+    assert t_first == 1.0 and tr.control_t[0] == 0.0 and np.all(tr.commands[0] == (0.0, 0.0, 1.0))
+    assert first == pytest.approx(t_first + delay)  # the first command takes effect after `delay`
     np.testing.assert_allclose(np.diff(tr.beat_start[moving]), 1.0)  # then whole beats
     assert tr.beat_start[moving][-1] + 1.0 >= 6.0 - 1e-9
+    # the fins are still before it: one still interval up to the first beat
+    assert np.all(tr.beat_commands[~moving, 0] == 0.0)
+
+
+def test_a_command_arriving_within_a_beat_cuts_it():
+    """On arrival, a command that comes mid-beat restarts the beat there (the firmware's rule)."""
+    from fishlab.control.loop import Effect
+
+    plant = sim._Plant(ROBOT, X0, 0.0, servo=SERVO)
+    cmd = FinCommand(math.radians(20), math.radians(20), 3.0)
+    plant.schedule(Effect(0.0, "on_arrival"), cmd)
+    plant.schedule(Effect(1.3, "on_arrival"), FinCommand(math.radians(10), math.radians(10), 2.0))
+    plant.advance(3.0)
+    starts = [b[0] for b in plant.beats]
+    periods = [b[1] for b in plant.beats]
+    assert starts[:3] == [0.0, 1.0, 1.3] and periods[:2] == [1.0, pytest.approx(0.3)]
+    assert starts[3] == pytest.approx(2.3)  # then whole beats from the arrival
+    t, x = plant.trajectory()
+    assert np.all(np.diff(t) > 0) and np.all(np.isfinite(x))
+    assert t[np.searchsorted(t, 1.3)] == 1.3  # the cut is a sample of the trajectory
+    # the next-beat rule waits for the running grid instead
+    grid = sim._Plant(ROBOT, X0, 0.0)
+    grid.schedule(Effect(0.0, "next_beat"), cmd)
+    grid.schedule(Effect(1.3, "next_beat"), FinCommand(0.1, 0.1, 2.0))
+    grid.advance(3.0)
+    assert [b[0] for b in grid.beats][:3] == [0.0, 1.0, 2.0]
 
 
 def _window(tr, t):
@@ -253,7 +312,7 @@ def test_controller_sees_the_beat_averaged_view():
         vX = math.cos(psi) * mean[3] - math.sin(psi) * mean[4]
         vY = math.sin(psi) * mean[3] + math.cos(psi) * mean[4]
         np.testing.assert_allclose(x_hat[:2], mean[:2] + dt * np.array([vX, vY]), rtol=0, atol=1e-12)
-        np.testing.assert_array_equal(tr.controller_input[k], x_hat)
+        np.testing.assert_array_equal(tr.controller_input[round(t)], x_hat)
         if t >= 1.0:
             assert window.sum() == 30 and dt == pytest.approx(14.5 / 30)  # one beat of 30 Hz frames
         else:
@@ -269,15 +328,16 @@ def test_beat_average_velocity_keeps_the_pose_at_the_sample():
         np.testing.assert_allclose(x_hat[3:], est[:, 3:].mean(axis=0), rtol=1e-12, atol=1e-15)
         np.testing.assert_array_equal(x_hat[:2], tr.estimate[round(t * 30), :2])
     # the averaged yaw rate is the mean over the beat, not the wag at the sample
-    instant = tr.estimate[[round(t * 30) for t, _ in spy.seen[1:]], 5]
-    averaged = tr.controller_input[1:, 5]
+    instant = tr.estimate[[round(t * 30) for t, _ in spy.seen], 5]
+    averaged = tr.controller_input[[round(t) for t, _ in spy.seen], 5]
     assert np.std(instant - averaged) > 0.0
 
 
 def test_trial_metrics_report_walls_bound_and_scaling():
     tr = sim.run_trial(Spy(40.0), duration=30.0, seed=1, initial_state=[2.05, 0.6, 0.0, 0.0, 0.0, 0.0])
     m = tr.metrics()
-    assert m["fins_at_bound_fraction"] == 1.0  # a constant 40 deg command
+    n = len(tr.commands)  # a constant 40 deg command at every step after the observer's warm-up
+    assert m["fins_at_bound_fraction"] == (n - 1) / n and np.all(tr.commands[0] == (0.0, 0.0, 1.0))
     assert m["wall_contact_s"] > 1.0 and m["wall_contact_s"] == tr.wall_contact_s
     assert np.all(inside_tank(tr.state[:, :2], tr.info["walls"]))
     assert tr.info["scaling_kind"] == "controller" and tr.info["servo"] == SERVO
@@ -334,9 +394,15 @@ def test_ablation_cases():
     assert keys[6:10] == [f"without_{k}" for k in ab.CHANGES]
     by = {c.key: c for c in cases}
     assert by["earlier"].loop == EARLIER and by["default"].loop == DEFAULT
-    assert by["only_sampling"].loop == EARLIER.with_values(sampling="beat_start", latency_s=DEFAULT.latency_s)
+    assert by["only_sampling"].loop == EARLIER.with_values(sampling="beat_start", latency_s=DEFAULT.latency_s,
+                                                           command_effect="on_arrival")
     assert by["without_walls"].loop == DEFAULT.with_values(walls=False)
     assert by["latency_one_beat"].loop.latency_s == EARLIER.latency_s
+    assert by["latency_one_beat"].loop.command_effect == "next_beat"
+    assert by["latency_paper"].loop == DEFAULT.with_values(latency_s=EARLIER.latency_s)
+    assert by["next_beat"].loop == DEFAULT.with_values(command_effect="next_beat")
+    assert by["without_sampling"].loop == DEFAULT.with_values(sampling="mid_beat", latency_s=EARLIER.latency_s,
+                                                              command_effect="next_beat")
     assert by["servo_4v8"].run_kwargs()["servo"].supply_voltage == 4.8
     assert by["unit_scaling"].run_kwargs()["scaling"] == "unit"
     assert by["fitted_scaling"].run_kwargs()["scaling"] == "fitted"

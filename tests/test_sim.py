@@ -102,11 +102,15 @@ def test_commands_take_effect_at_the_next_beat():
 
 def test_default_loop_runs_each_command_over_its_own_beat():
     cfg = experiment_config()
-    assert cfg.loop.sampling == "beat_start" and cfg.loop.latency_s == 0.0
+    latency = cfg.loop.latency_s
+    assert cfg.loop.sampling == "beat_start" and cfg.loop.command_effect == "on_arrival" and latency > 0
     tr = run_trial(Counter(), duration=6.0, initial_state=X0, measurement="exact")
     assert tr.info["loop"] == cfg.loop and tr.info["beat_phase"] == 0.0
-    np.testing.assert_allclose(tr.beat_start, tr.control_t, atol=1e-12)  # beat k starts at t_k
-    np.testing.assert_array_equal(tr.beat_commands, tr.commands)  # and runs command k
+    # fins still until the first command arrives, then beat k starts when command k arrives
+    assert tr.beat_start[0] == 0.0 and tr.beat_period[0] == pytest.approx(latency)
+    np.testing.assert_allclose(tr.beat_start[1:], tr.control_t + latency, atol=1e-12)
+    np.testing.assert_array_equal(tr.beat_commands[1:], tr.commands)  # and runs command k
+    assert np.all(tr.commands[0] == (0.0, 0.0, 1.0))  # the observer's warm-up: no command at t = 0
 
 
 def test_open_loop_trial_is_the_plant():
@@ -115,11 +119,13 @@ def test_open_loop_trial_is_the_plant():
     from fishlab.params import RobotParams
 
     r = RobotParams.paper()
-    still = FinBeat(r.gamma0, 0.0, 0.5, 1.0)
-    beats = [BeatPair(still, still)] + [robot_cmd.command.beats(r)] * 8
+    still, neutral = FinBeat(r.gamma0, 0.0, 0.5, 1.0), FinBeat(r.gamma0, 0.0, 1.0, 1.0)
+    # still until the first beat start (0.5 s), a neutral beat (no valid estimate at t = 0: the
+    # observer's warm-up), then the command of t = 1 s from 1.5 s on
+    beats = [BeatPair(still, still), BeatPair(neutral, neutral)] + [robot_cmd.command.beats(r)] * 7
     ref_traj = simulate_plant(r, beats, X0)
     np.testing.assert_allclose(tr.state, ref_traj.at(tr.t), rtol=0, atol=1e-12)
-    assert tr.effort() == pytest.approx(2 * math.radians(20) * 7.5)
+    assert tr.effort() == pytest.approx(2 * math.radians(20) * 6.5)
     assert tr.state[-1, 3] > 0.003  # zeta = 3.5 pushes forward
 
 
@@ -127,7 +133,7 @@ def test_controller_sees_the_observer_estimate_not_the_truth():
     spy = Spy()
     instantaneous = EARLIER.with_values(sampling="beat_start")  # the estimate at the sample, as is
     tr = run_trial(spy, duration=5.0, seed=3, initial_state=X0, loop=instantaneous)
-    assert len(spy.seen) == 5
+    assert len(spy.seen) == 4  # t = 1, ..., 4 s: none at t = 0, in the observer's warm-up
     for t, x_hat, ref in spy.seen:
         i = round(t * 30)
         assert tr.t[i] == pytest.approx(t)

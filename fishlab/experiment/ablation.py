@@ -4,14 +4,15 @@ The default loop (``[loop]`` of ``data/experiment.toml``) departs from the earli
 (:meth:`fishlab.settings.LoopOptions.paper_literal`) in four changes (:data:`CHANGES`):
 
 * **beat-averaged feedback** — the controllers see the velocity averaged over the last beat;
-* **beat-synchronous sampling** — samples at beat starts, with the default's latency;
+* **beat-synchronous sampling** — samples at beat starts, with the default's latency, each command
+  restarting the fin beat when it arrives (the firmware's rule);
 * **tank walls** — the plant keeps the body inside the 2.3 m x 1.2 m area;
 * **servo model** — the fins are driven by rate-limited servos.
 
 :func:`ablation_cases` lists the rows: the earlier loop, each change alone applied to it, all
 changes (the default), the default with each change removed, and sensitivity rows of the default
-(the paper's 0.35 s solve time as latency, which with beat-start samples delays every command by
-one beat; servos at 4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1
+(the paper's 0.35 s solve time as latency, on arrival; the next-beat rule, under which any latency
+in (0, T_p) delays every command by one beat, with the default's and with 0.35 s; servos at 4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1
 instead of the identified scaling; every identified function as fitted, Table I's ``K_m`` included,
 instead of the validated ones of decision 12). :func:`run_ablation` runs
 both controllers on each row (same seeds for every row) and keeps the means over trials of every
@@ -44,7 +45,7 @@ __all__ = [
 #: ``{key: (label, LoopOptions fields it sets)}``: the four changes from the earlier loop.
 CHANGES: dict[str, tuple[str, tuple[str, ...]]] = {
     "feedback": ("beat-averaged feedback", ("feedback",)),
-    "sampling": ("beat-synchronous sampling", ("sampling", "latency_s")),
+    "sampling": ("beat-synchronous sampling", ("sampling", "latency_s", "command_effect")),
     "walls": ("tank walls", ("walls",)),
     "servo": ("servo model", ("servo_model",)),
 }
@@ -62,7 +63,8 @@ class AblationCase:
     ----------
     key : str
         ``"earlier"``, ``"only_<change>"``, ``"default"``, ``"without_<change>"``, or a
-        sensitivity key (``"latency_one_beat"``, ``"servo_4v8"``, ``"boundary_pose"``,
+        sensitivity key (``"latency_paper"``, ``"next_beat"``, ``"latency_one_beat"``, ``"servo_4v8"``,
+        ``"boundary_pose"``,
         ``"unit_scaling"``, ``"fitted_scaling"``).
     label : str
     kind : str
@@ -114,8 +116,14 @@ def ablation_cases(default: LoopOptions | None = None, earlier: LoopOptions | No
     if sensitivity:
         late = default.with_values(latency_s=earlier.latency_s)
         cases += [
-            AblationCase("latency_one_beat", f"default loop, latency {earlier.latency_s:g} s "
-                         "(each command waits for the next beat)", "sensitivity", late),
+            AblationCase("latency_paper", f"default loop, latency {earlier.latency_s:g} s (the paper's solve "
+                         "time; on arrival)", "sensitivity", late),
+            AblationCase("next_beat", f"default loop, next-beat rule (latency {default.latency_s:.3g} s: "
+                         "each command waits for the next beat)", "sensitivity",
+                         default.with_values(command_effect="next_beat")),
+            AblationCase("latency_one_beat", f"default loop, latency {earlier.latency_s:g} s, next-beat rule "
+                         "(the earlier loop's timing)", "sensitivity",
+                         late.with_values(command_effect="next_beat")),
             AblationCase("servo_4v8", f"default loop, servos at {LOW_SERVO_VOLTAGE:g} V", "sensitivity",
                          default, servo_voltage=LOW_SERVO_VOLTAGE),
             AblationCase("boundary_pose", "default loop, pose at the beat boundary (velocities averaged)",

@@ -15,22 +15,22 @@ One trial (:func:`run_trial`) reproduces the experiment's loop in simulated time
   state. Its heading is continuous; before it is handed over, it is moved by a multiple of
   ``2 pi`` onto the branch nearest ``psi_r`` (the same physical heading).
 * **The loop** (:class:`fishlab.settings.LoopOptions`, ``[loop]`` of ``data/experiment.toml``;
-  docs/design.md, decisions 7 and 9): a control step every ``t_s = 1 s`` at ``t_k = k t_s``
-  (``[timing]``). The robot's fin beats run back to back on their own grid, starting at the
-  samples (``sampling="beat_start"``) or half a beat after them (``"mid_beat"``); a command
-  computed at ``t_k`` reaches the robot ``latency_s`` later and takes effect at the first beat
-  start at or after that, for one full beat (and every following beat until the next command).
-  Before the first beat start the fins are still. ``feedback="beat_average"`` gives the
-  controller the observer's estimates averaged over the frames of ``(t_k - T_p, t_k]`` (the
-  last completed beat when sampling at beat starts), the pose advanced from the frames' mean
-  time ``t_m`` to ``t_k`` with the averaged velocities (heading ``psi_m + omega (t_k - t_m)``,
-  position along the averaged inertial velocity at the mid-heading);
-  ``"beat_average_velocity"`` the averaged velocities with the pose estimate at ``t_k``;
-  ``"instantaneous"`` the estimate after the frame at ``t_k``. ``walls`` and ``servo_model``
-  switch on the plant's tank walls and servos (:class:`fishlab.model.WallParams`,
-  :class:`fishlab.model.ServoParams`). The default loop samples at beat starts with the
-  beat-averaged view, no latency, walls and servos; :meth:`LoopOptions.paper_literal` is the
-  earlier loop (instantaneous, mid-beat, 0.35 s: every command ran over
+  docs/design.md, decisions 7, 9 and 16): its decisions are :class:`fishlab.control.loop.LoopPolicy`'s,
+  the same object the live session uses. A control step every ``t_s = 1 s``, taken at the first
+  camera frame at or after ``t_k = k t_s`` (``[timing]``); the controller gets the policy's
+  feedback view (``feedback="beat_average"``: the estimates of the last ``T_p`` seconds averaged,
+  the pose advanced to the step; ``"beat_average_velocity"``; ``"instantaneous"``) with the heading
+  on the branch nearest ``psi_r``. A command reaches the robot ``latency_s`` after its step and,
+  with ``command_effect="on_arrival"`` (the default, as the firmware does), restarts the fin beat
+  at phase 0 there; the beats then run back to back until the next command. With
+  ``"next_beat"`` it takes effect at the first start of the running beat grid (beats starting
+  at the samples, ``sampling="beat_start"``, or half a beat after them, ``"mid_beat"``) at or
+  after its arrival. Before the first command the fins are still. The default loop's latency is
+  the sum of the pipeline's parts (``[pipeline_latency]``: camera frame, tracking, computation,
+  radio frame; :class:`fishlab.settings.PipelineLatency`). ``walls`` and ``servo_model`` switch on
+  the plant's tank walls and servos (:class:`fishlab.model.WallParams`,
+  :class:`fishlab.model.ServoParams`). :meth:`LoopOptions.paper_literal` is the earlier loop
+  (instantaneous, mid-beat, 0.35 s at the next beat: every command ran over
   ``[t_k + 0.5, t_k + 1.5)``, no walls, no servos). The wall-clock time of the controller does
   not affect simulated time (it is recorded as the solve time).
 * **Controllers**: :class:`fishlab.control.Backstepping` (outer loop + auxiliary system,
@@ -55,6 +55,7 @@ import numpy as np
 
 from fishlab.control import PID, Backstepping
 from fishlab.control.common import Controller, FinCommand
+from fishlab.control.loop import LoopPolicy
 from fishlab.hardware.camera import SyntheticCamera
 from fishlab.hardware.vision import MarkerTracker, Pose
 from fishlab.identification.observer import CameraModel, PoseObserver
@@ -334,7 +335,14 @@ class Trial:
 
 # --- the loop -----------------------------------------------------------------------------------
 class _Plant:
-    """The plant advanced beat by beat on its own beat grid, with a queue of pending commands."""
+    """The plant advanced beat by beat, with a queue of pending commands.
+
+    A command takes effect at its time in one of two ways (:class:`fishlab.control.loop.Effect`):
+    ``"on_arrival"`` restarts the fin beat at phase 0 then (a beat in progress is cut there, its
+    state and servo angles interpolated at the cut from the integration steps, as the emulator
+    does), ``"next_beat"`` waits for the next start of the running beat grid ``phase + n T_p``.
+    Before the first command the fins are still.
+    """
 
     def __init__(self, robot: RobotParams, x0, beat_phase: float, model: str = "plant", scaling=None,
                  walls: WallParams | None = None, servo: ServoParams | None = None,
@@ -360,42 +368,58 @@ class _Plant:
         n = max(0, math.ceil((t - self.phase) / self.robot.period - _EPS))
         return self.phase + n * self.robot.period
 
-    def schedule(self, effect_time: float, command: FinCommand) -> None:
-        self.pending.append((effect_time, command))
+    def schedule(self, effect, command: FinCommand) -> None:
+        """Queue ``command`` to take effect as ``effect`` (:class:`fishlab.control.loop.Effect`) says."""
+        if effect.rule == "next_beat":
+            self.pending.append((self.next_beat_start(effect.arrival), command))
+        else:  # on arrival: the beats restart there and run back to back from it
+            self.pending.append((effect.arrival, command))
 
     def advance(self, t_needed: float) -> None:
-        """Simulate whole beats until the plant has reached ``t_needed`` (s)."""
+        """Simulate beats until the plant has reached ``t_needed`` (s)."""
         r = self.robot
         while self.t_sim < t_needed - _EPS:
-            if self.t_sim < self.phase - _EPS:  # before the first beat: fins still
-                period = self.phase - self.t_sim
+            while self.pending and self.pending[0][0] <= self.t_sim + _EPS:
+                self.current = self.pending.popleft()[1]
+            cut = self.pending[0][0] if self.pending else math.inf  # the next command's effect
+            if self.current is None:  # fins still until the first command (or the beat grid's start)
+                start = self.phase if self.t_sim < self.phase - _EPS else self.t_sim + r.period
+                period = min(start, cut) - self.t_sim
                 still = FinBeat(r.gamma0, 0.0, period, 1.0)
                 pair, cmd = BeatPair(still, still), (0.0, 0.0, 1.0)
-            else:
-                while self.pending and self.pending[0][0] <= self.t_sim + _EPS:
-                    self.current = self.pending.popleft()[1]
-                period = r.period
-                if self.current is None:
-                    pair, cmd = BeatPair.still(r), (0.0, 0.0, 1.0)
-                else:
-                    pair = self.current.beats(r)
-                    cmd = (self.current.gamma_AR, self.current.gamma_AL, self.current.zeta)
-            if self.model == "plant":
-                traj = simulate_plant(r, [pair], self.x, t0=self.t_sim, walls=self.walls, servo=self.servo,
-                                      fins0=self.fins, blade=self.blade)  # fmt: skip
-                if traj.fins is not None:
-                    self.fins = tuple(traj.fins[-1])
-            else:  # the controller's own averaged model (10), a diagnostic
-                moving = pair.right.gammaA > 0 or pair.left.gammaA > 0  # still fins: u = 0 for any K
-                traj = simulate_averaged(r, [pair], self.x, scaling=self.scaling if moving else None,
-                                         t0=self.t_sim, walls=self.walls)  # fmt: skip
-            self.t_chunks.append(traj.t[1:])
-            self.x_chunks.append(traj.x[1:])
-            self.beats.append((self.t_sim, period, *cmd))
-            self.x = traj.x[-1].copy()
-            self.t_sim = float(traj.t[-1])
-            if not np.all(np.isfinite(self.x)):
-                raise ValueError(f"plant state became non-finite at t = {self.t_sim:g} s")
+                self._run(pair, cmd, period, None)
+                continue
+            pair = self.current.beats(r)
+            cmd = (self.current.gamma_AR, self.current.gamma_AL, self.current.zeta)
+            self._run(pair, cmd, r.period, cut if cut < self.t_sim + r.period - _EPS else None)
+
+    def _run(self, pair: BeatPair, cmd, period: float, cut: float | None) -> None:
+        """One beat (or still interval) of ``period`` s from ``t_sim``; with ``cut`` it ends there."""
+        if self.model == "plant":
+            traj = simulate_plant(self.robot, [pair], self.x, t0=self.t_sim, walls=self.walls,
+                                  servo=self.servo, fins0=self.fins, blade=self.blade)  # fmt: skip
+        else:  # the controller's own averaged model (10), a diagnostic
+            moving = pair.right.gammaA > 0 or pair.left.gammaA > 0  # still fins: u = 0 for any K
+            traj = simulate_averaged(self.robot, [pair], self.x, scaling=self.scaling if moving else None,
+                                     t0=self.t_sim, walls=self.walls)  # fmt: skip
+        t, x, fins = traj.t, traj.x, getattr(traj, "fins", None)
+        if cut is not None:  # a command arrives within the beat: the beat ends there
+            keep = t < cut - _EPS
+            x_cut = np.array([np.interp(cut, t, x[:, j]) for j in range(6)])
+            if fins is not None:
+                fins_cut = np.array([np.interp(cut, t, fins[:, j]) for j in range(2)])
+                fins = np.vstack([fins[keep], fins_cut])
+            t, x = np.append(t[keep], cut), np.vstack([x[keep], x_cut])
+            period = cut - self.t_sim
+        if fins is not None:
+            self.fins = tuple(fins[-1])
+        self.t_chunks.append(t[1:])
+        self.x_chunks.append(x[1:])
+        self.beats.append((self.t_sim, period, *cmd))
+        self.x = x[-1].copy()
+        self.t_sim = float(t[-1])
+        if not np.all(np.isfinite(self.x)):
+            raise ValueError(f"plant state became non-finite at t = {self.t_sim:g} s")
 
     def states_at(self, times, lookback: int = 4) -> np.ndarray:
         """True states at ``times`` (within the last ``lookback`` beats), linear interpolation."""
@@ -427,27 +451,6 @@ class _FrameCamera:
             if pose is not None:
                 out[i] = (pose.x, pose.y, pose.psi)
         return out
-
-
-def _beat_average(frame_t, estimate, t_k: float, period: float, stop: int, pose: bool) -> np.ndarray:
-    """The beat-averaged view of the estimates (module docstring): the mean over the frames of
-    ``(t_k - period, t_k]`` that have an estimate (rows before ``stop``); with ``pose`` the pose is
-    the window's mean advanced to ``t_k``, else the estimate at the last frame."""
-    first = int(np.searchsorted(frame_t, t_k - period + _EPS, side="right"))
-    rows = estimate[first:stop]
-    ok = ~np.isnan(rows[:, 0])
-    x = estimate[stop - 1].copy()
-    mean = rows[ok].mean(axis=0)
-    x[3:] = mean[3:]
-    if pose:
-        dt = t_k - float(np.mean(frame_t[first:stop][ok]))
-        vx, vy, wz = mean[3:]
-        psi_mid = mean[2] + 0.5 * wz * dt
-        c, s = math.cos(psi_mid), math.sin(psi_mid)
-        x[0] = mean[0] + dt * (c * vx - s * vy)
-        x[1] = mean[1] + dt * (s * vx + c * vy)
-        x[2] = mean[2] + wz * dt
-    return x
 
 
 def run_trial(
@@ -511,7 +514,8 @@ def run_trial(
     config : ExperimentConfig, optional
         Default :func:`fishlab.settings.experiment_config`.
     loop : LoopOptions, optional
-        How the loop runs (feedback, sampling, latency, walls, servos); default ``config.loop``
+        How the loop runs (feedback, sampling, latency, command effect, walls, servos); default
+        ``config.loop``
         (``[loop]`` of ``data/experiment.toml``); :meth:`LoopOptions.paper_literal` is the
         earlier loop.
     walls, servo : WallParams, ServoParams, optional
@@ -560,7 +564,8 @@ def run_trial(
     if not isinstance(loop, LoopOptions):
         raise ValueError(f"loop must be a fishlab.settings.LoopOptions, got {type(loop).__name__}")
     T_p = plant_robot.period
-    loop.check_timing(t_s, T_p)
+    camera = CameraModel.default() if camera is None else camera
+    policy = LoopPolicy(loop, t_s, T_p, camera.frame_rate)  # checks the loop's timing
     beat_phase = 0.0 if loop.sampling == "beat_start" else 0.5 * T_p
     if isinstance(controller, str):
         name = controller
@@ -581,14 +586,12 @@ def run_trial(
         raise ValueError(f"initial_state: the robot's centre {tuple(x0[:2])} m must start at least "
                          f"{walls_obj.radius:g} m inside the tank walls (or run without walls)")  # fmt: skip
 
-    camera = CameraModel.default() if camera is None else camera
     sensor = _FrameCamera(plant_robot, rng_frames, cfg) if measurement == "frames" else camera
     observer = PoseObserver(epsilon=observer_epsilon)
     frame_dt = 1.0 / camera.frame_rate
     n_frames = math.floor(duration / frame_dt + _EPS) + 1
     frame_t = np.arange(n_frames) * frame_dt
     n_ctrl = math.ceil(duration / t_s - _EPS)
-    control_t = np.arange(n_ctrl) * t_s
 
     if plant_model not in PLANT_MODELS:
         raise ValueError(f"plant_model must be one of {PLANT_MODELS}, got {plant_model!r}")
@@ -600,12 +603,13 @@ def run_trial(
     controller_input = np.full((n_ctrl, 6), np.nan)
     commands = np.zeros((n_ctrl, 3))
     solve_times = np.zeros(n_ctrl)
+    control_t = np.full(n_ctrl, np.nan)
     next_frame = 0
     seen_pose = False
 
-    def feed_frames(t_until: float) -> None:
+    def feed_frames(stop: int) -> None:
+        """Measure and observe the frames up to index ``stop`` (exclusive)."""
         nonlocal next_frame, seen_pose
-        stop = int(np.searchsorted(frame_t, t_until + _EPS, side="right"))
         if stop <= next_frame:
             return
         idx = slice(next_frame, stop)
@@ -620,22 +624,27 @@ def run_trial(
         est = observer.update_many(frame_t[idx], measured[idx])  # = observer.update frame by frame
         seen = seen_pose | np.logical_or.accumulate(est.measured)
         estimate[idx] = np.where(seen[:, None], est.state, np.nan)
+        policy.observe_many(frame_t[idx], estimate[idx], est.valid)
         seen_pose = bool(seen[-1])
         next_frame = stop
 
-    for k, t_k in enumerate(control_t):
-        feed_frames(t_k)
+    # the steps are taken at the first frame at or after each boundary k t_s (LoopPolicy.step_due)
+    for k in range(n_ctrl):
+        first = int(np.searchsorted(frame_t, policy.boundary(k) - _EPS, side="left"))
+        if first >= n_frames:
+            break
+        feed_frames(first + 1)
+        step = policy.step_due(frame_t[first])
+        if step is None:
+            continue
+        t_k = step.t
+        control_t[step.k] = t_k
         ref = reference.sample(t_k)
-        last = estimate[next_frame - 1]
-        if np.isnan(last[0]):  # no pose seen yet: the robot waits with its fins still
+        if not policy.ready:  # no valid estimate yet (observer warm-up): the fins stay still
             command, step_time = FinCommand.neutral(), 0.0
         else:
-            x_hat = last.copy()
-            if loop.feedback != "instantaneous":  # averages over the frames of (t_k - T_p, t_k]
-                x_hat = _beat_average(frame_t, estimate, t_k, T_p, next_frame,
-                                      loop.feedback == "beat_average")  # fmt: skip
-            x_hat[2] = ref.psi_r + float(wrap_angle(x_hat[2] - ref.psi_r))
-            controller_input[k] = x_hat
+            x_hat = policy.feedback(t_k, ref.psi_r)
+            controller_input[step.k] = x_hat
             tic = time.perf_counter()
             command = ctrl.step(float(t_k), x_hat, ref)
             step_time = time.perf_counter() - tic
@@ -644,10 +653,13 @@ def run_trial(
             for beat, side in ((robot.beat(command.gamma_AR, command.zeta), "right"),
                                (robot.beat(command.gamma_AL, command.zeta), "left")):  # fmt: skip
                 robot.check_beat(beat, f"{name} command at t = {t_k:g} s ({side} fin)")
-        commands[k] = (command.gamma_AR, command.gamma_AL, command.zeta)
-        solve_times[k] = step_time
-        plant.schedule(plant.next_beat_start(t_k + loop.latency_s), command)
-    feed_frames(duration)
+        commands[step.k] = (command.gamma_AR, command.gamma_AL, command.zeta)
+        solve_times[step.k] = step_time
+        plant.schedule(policy.effect(t_k), command)
+    taken = ~np.isnan(control_t)
+    control_t, commands, solve_times, controller_input = (
+        control_t[taken], commands[taken], solve_times[taken], controller_input[taken])
+    feed_frames(n_frames)
     plant.advance(duration)
 
     t_all, x_all = plant.trajectory()
@@ -662,6 +674,7 @@ def run_trial(
         beat_start=beats[:, 0], beat_period=beats[:, 1], beat_commands=beats[:, 2:5],
         wall_time=time.perf_counter() - wall, steady_state_window=min(cfg.steady_state_window, duration),
         info={"loop": loop, "beat_phase": beat_phase, "command_latency": loop.latency_s,
+              "command_effect": loop.command_effect,
               "control_period": t_s, "frame_rate": camera.frame_rate, "plant_robot": plant_robot,
               "robot": robot, "plant_model": plant_model, "scaling_kind": kind,
               "bound_tolerance": cfg.bound_tolerance, "walls": walls_obj, "servo": servo_obj,

@@ -1,5 +1,12 @@
 """Live sessions: camera -> tracker -> observer -> controller -> radio link, at ``t_s`` (section IV-A).
 
+The loop's decisions (the feedback the controller sees, the heading branch, when a step is due,
+what a late step does) are :class:`fishlab.control.loop.LoopPolicy`'s, built from the same
+``[loop]`` of ``data/experiment.toml`` as the simulation's: ``fishlab live`` runs the default loop
+(beat-averaged feedback, once per beat). Each command's latency from the frame's read to the
+command written is logged (``latency`` of ``log.csv``), with the feedback the controller got
+(``X_fb`` ... ``wz_fb``).
+
 :class:`Session` runs the paper's loop from one notebook cell. Every camera frame is tracked
 (:class:`fishlab.hardware.vision.MarkerTracker`) and fed to the high-gain observer
 (:class:`fishlab.identification.observer.PoseObserver`); every ``t_s`` the controller (backstepping or PID)
@@ -25,8 +32,13 @@ Failsafes (settings in ``data/live.toml``):
 * no status frame from the robot (protocol v2, 4 Hz) for ``status_timeout`` (1 s): a stop frame
   is sent and the session stops (``"robot silent: ..."``); the status frames are logged
   (``status.csv`` beside ``log.csv``);
-* a stalled loop does not burst: control steps missed by more than a frame are skipped (and
-  logged), the next command goes at the next step boundary; frames missed are skipped too;
+* the cadence (:meth:`fishlab.control.loop.LoopPolicy.step_due`, the simulation's rule): a step
+  whose boundary ``k t_s`` has passed is taken at the first frame after it (late when that frame
+  is more than a frame period after the boundary); only steps wholly missed (no frame before the
+  next boundary) are skipped, never replayed, and a stalled loop does not burst. The session
+  stops (``"loop too slow: ..."``) when ``max_consecutive_missed`` (2) steps are missed in a row,
+  or more than ``max_missed_fraction`` (10 %) of the steps of the last ``missed_window`` (30 s)
+  (``[cadence]`` of ``data/live.toml``); frames a whole period late are skipped too;
 * no NaN is ever sent: :class:`fishlab.hardware.link.Command` refuses non-finite values, and a command
   the encoder refuses stops the session.
 
@@ -69,6 +81,11 @@ _SCHEMA = {
         "max_speed": "max_speed",
         "status_timeout": "status_timeout",
     },
+    "cadence": {
+        "max_consecutive_missed": "max_consecutive_missed",
+        "missed_window": "missed_window",
+        "max_missed_fraction": "max_missed_fraction",
+    },
 }
 # Plausibility bounds of the safety settings (a value outside would disable a failsafe or freeze
 # the loop), units as in data/live.toml; t_s and the frame rate come from their own files.
@@ -78,6 +95,8 @@ _BOUNDS = {
     "link_grace": Bound(0.1, 10, "s"), "coast_speed_floor": Bound(1e-5, 0.01, "m/s"),
     "min_wall_margin": Bound(0.001, 0.5, "m"), "frame_timeout": Bound(0.01, 5, "s"),
     "max_speed": Bound(0.01, 1, "m/s"), "status_timeout": Bound(0.5, 5, "s"),
+    "max_consecutive_missed": Bound(1, 100, "steps", integer=True), "missed_window": Bound(1, 3600, "s"),
+    "max_missed_fraction": Bound(0, 1, "-", lo_open=True),
 }  # fmt: skip
 _WHERE = {**schema_keys(_SCHEMA), "sample_time": "[timing] control_period (data/experiment.toml)",
           "frame_rate": "[camera] frame_rate (data/observer.toml)"}  # fmt: skip
@@ -103,6 +122,9 @@ class LiveConfig:
     frame_timeout: float = 0.25
     max_speed: float = 0.1
     status_timeout: float = 1.0
+    max_consecutive_missed: float = 2
+    missed_window: float = 30.0
+    max_missed_fraction: float = 0.1
     source: str = "<LiveConfig>"
 
     def __post_init__(self):
@@ -172,7 +194,8 @@ class SessionResult:
     reason : str
         ``"completed"``, ``"stopped by user"``, ``"interrupted"``, ``"markers lost"`` (with the
         camera fault in brackets when the camera was out, e.g. ``"markers lost (camera frozen)"``),
-        ``"leaving the tank"``, ``"link down: ..."``, ``"robot silent: ..."`` or ``"error: ..."``.
+        ``"leaving the tank"``, ``"link down: ..."``, ``"robot silent: ..."``, ``"loop too slow: ..."``
+        or ``"error: ..."``.
     log_dir : Path or None
     t, true_state, estimate, reference, commands : arrays (see :class:`Session`)
     neutral_events : list of (t_start, t_end) intervals with fins neutral because markers were missing
@@ -181,8 +204,15 @@ class SessionResult:
     camera_faults : list of [t_start, t_end or None, kind] camera outages, kind ``"frozen"`` (the
         same frame again), ``"no frames"`` (``read()`` returned None) or ``"blocked"`` (``read()``
         blocked longer than ``frame_timeout``)
-    skipped_steps : list of (t, n): control steps skipped because the loop was late (a stall),
-        not replayed; also ``steps_skipped`` in the log's flags
+    steps : list of (boundary, t, skipped): every control step taken
+        (:meth:`fishlab.control.loop.LoopPolicy.step_due`): its boundary ``k t_s``, the frame time
+        it was taken at, and the steps wholly missed before it (s, s, -)
+    late_steps : list of (t, delay): steps taken more than one frame period after their boundary
+        (s, s); also ``step_late`` in the log's flags
+    skipped_steps : list of (t, n): control steps wholly missed (no frame between their boundary
+        and the next), not replayed; also ``steps_skipped`` in the log's flags
+    step_latencies : list of (t, latency): per command sent, the wall-clock time from the frame's
+        read to the command written to the link (s); the log's ``latency`` column
     skipped_frames : int, frames skipped in real time because the loop was a period late or more
     cleanup_errors : list of str, steps of the clean-up that failed (each step runs regardless)
     """
@@ -199,7 +229,10 @@ class SessionResult:
     sent: int = 0
     statuses: list = field(default_factory=list)  # (t, fishlab.hardware.link.Status) received
     camera_faults: list = field(default_factory=list)
+    steps: list = field(default_factory=list)
+    late_steps: list = field(default_factory=list)
     skipped_steps: list = field(default_factory=list)
+    step_latencies: list = field(default_factory=list)
     skipped_frames: int = 0
     cleanup_errors: list = field(default_factory=list)
 
@@ -578,6 +611,12 @@ class Session:
         (e.g. ``camera_options``).
     speed : float
         With the emulator in real time: run the shared clock this many times faster than the wall.
+    loop : LoopOptions, optional
+        The loop (default ``[loop]`` of ``data/experiment.toml``, as in simulation): its feedback
+        view, heading branch and step timing are :class:`fishlab.control.loop.LoopPolicy`'s, the
+        same object :func:`fishlab.experiment.run_trial` uses. Its ``latency_s``, ``walls`` and
+        ``servo_model`` describe the simulated plant and are not used here (the real latency is
+        measured and logged); ``command_effect`` must be ``"on_arrival"`` (the firmware's rule).
     """
 
     def __init__(
@@ -596,8 +635,11 @@ class Session:
         view=None,
         emulator_options: dict | None = None,
         speed: float = 1.0,
+        loop=None,
     ):
+        from fishlab.control.loop import LoopPolicy
         from fishlab.reference import paper_reference
+        from fishlab.settings import ExperimentConfig, LoopOptions
 
         _check_arguments(port, camera, robot, clock, realtime, initial_state, config, view,
                          emulator_options, speed)  # fmt: skip
@@ -615,6 +657,17 @@ class Session:
         if self.hardware and camera is not None and not callable(getattr(camera, "read", None)):
             raise ValueError("Session: with the robot, camera needs read() (a factory needs the emulator)")
         self.speed = float(speed)
+        self.loop = ExperimentConfig.default().loop if loop is None else loop
+        if not isinstance(self.loop, LoopOptions):
+            raise ValueError(
+                f"Session: loop must be a fishlab.settings.LoopOptions, got {type(self.loop).__name__}")
+        if self.loop.command_effect != "on_arrival":
+            raise ValueError(f"Session: loop.command_effect = {self.loop.command_effect!r}: the robot's "
+                             "firmware restarts the fin beat when a command arrives ('on_arrival'); "
+                             "'next_beat' is a simulation sensitivity")  # fmt: skip
+        #: The loop's decisions, shared with the simulation (:class:`fishlab.control.loop.LoopPolicy`).
+        self.policy = LoopPolicy(self.loop, self.config.sample_time, self.robot.period,
+                                 self.config.frame_rate)  # fmt: skip
         self.controller = self._make_controller(controller, scaling)
         self.emulator = None
         self._emulator_options = dict(emulator_options or {})
@@ -696,6 +749,7 @@ class Session:
             "controller": type(self.controller).__name__,
             "robot": {k: v for k, v in asdict(self.robot).items()},
             "live": {k: v for k, v in asdict(self.config).items()},
+            "loop": {k: v for k, v in asdict(self.loop).items() if k != "source"},
             "calibration": {
                 "homography": np.asarray(cal.homography).tolist(),
                 "tank_size": list(cal.tank_size),
@@ -856,8 +910,9 @@ class Session:
         cfg = self.config
         tank = tracker.calibration.tank_size
         frame_dt = 1.0 / cfg.frame_rate
+        policy = self.policy
+        policy.reset()
         t0 = clock.now()
-        next_control = 0.0
         last_seen = None  # session time of the last fresh frame with both markers
         neutral_since = None
         reacquire = False
@@ -878,6 +933,7 @@ class Session:
             if self._robot_silent(link, t, session_log, result):
                 return
             frame, fault = reader.read()
+            read_wall = time.perf_counter()  # the frame is in: the step's latency counts from here
             if fault is None:
                 fault = previous.repeated(frame, getattr(reader.camera, "frame_time", None))
             flags = 0
@@ -912,6 +968,7 @@ class Session:
                 measured = (pose.x, pose.y, pose.psi)
                 if last_seen is None or reacquire:
                     est = observer.reset(t, measured)
+                    policy.forget()  # the observer restarted: no average over the old estimates
                     if reacquire:
                         self.controller.reset()
                         result.neutral_events.append((neutral_since, t))
@@ -920,6 +977,8 @@ class Session:
                 else:
                     est = observer.update(t, measured)
                 last_seen = t
+            if est is not None:
+                policy.observe(t, est.state(), est.valid)
             ref = self.reference.sample(t)
             if est is not None:
                 stale = t - last_seen
@@ -928,20 +987,21 @@ class Session:
                     result.reason = "leaving the tank"
                     self._log(session_log, result, t, pose, est, ref, command, flags, FLAGS)
                     return
-            if t >= next_control - 1e-9:
-                # The steps are due at k t_s. One more than a frame late (a stalled loop) is
-                # skipped, not replayed: the next command goes at the next step on time.
-                k_now = math.floor((t + 1e-9) / cfg.sample_time)
-                on_time = t - k_now * cfg.sample_time <= frame_dt + 1e-9
-                skipped = k_now - round(next_control / cfg.sample_time) + (0 if on_time else 1)
-                next_control = (k_now + 1) * cfg.sample_time
-                if skipped > 0:
-                    flags |= FLAGS["steps_skipped"]
-                    result.skipped_steps.append((t, skipped))
-                if (on_time and pose is not None and neutral_since is None and est is not None
-                        and est.valid):  # fmt: skip
-                    cmd = self.controller.step(t, est.state(), ref)
+            step = policy.step_due(t)
+            feedback = latency = None
+            if step is not None:
+                flags |= self._count_step(step, result, FLAGS)
+                too_slow = self._too_slow(result)
+                if too_slow is not None:
+                    result.reason = too_slow
+                    self._log(session_log, result, t, pose, est, ref, command, flags, FLAGS)
+                    return
+                if neutral_since is None and policy.ready:
+                    feedback = policy.feedback(t, ref.psi_r)
+                    cmd = self.controller.step(t, feedback, ref)
                     link.send_fins(cmd.gamma_AR, cmd.gamma_AL, cmd.zeta)  # refuses NaN/out of range
+                    latency = time.perf_counter() - read_wall
+                    result.step_latencies.append((t, latency))
                     result.sent += 1
                     self._deliver()
                     command = (cmd.gamma_AR, cmd.gamma_AL, cmd.zeta, cmd.solve_time)
@@ -949,7 +1009,7 @@ class Session:
                     flags |= FLAGS["new_command"]
                     if plot is not None:
                         plot.update(result)
-            self._log(session_log, result, t, pose, est, ref, command, flags, FLAGS)
+            self._log(session_log, result, t, pose, est, ref, command, flags, FLAGS, feedback, latency)
             frame_index += 1
             if self.realtime:
                 behind = math.floor((clock.now() - t0) / frame_dt + 1e-9) - frame_index
@@ -961,6 +1021,43 @@ class Session:
                     clock.sleep(wait)
             else:
                 clock.sleep(t0 + frame_index * frame_dt - clock.now())
+
+    def _count_step(self, step, result: SessionResult, FLAGS) -> int:
+        """Record a due step's lateness and the steps wholly missed before it; the log's flags."""
+        flags = 0
+        result.steps.append((step.boundary, step.t, step.skipped))
+        if step.late:
+            flags |= FLAGS["step_late"]
+            result.late_steps.append((step.t, step.delay))
+        if step.skipped > 0:
+            flags |= FLAGS["steps_skipped"]
+            result.skipped_steps.append((step.t, step.skipped))
+        return flags
+
+    def _too_slow(self, result: SessionResult) -> str | None:
+        """Why the session must stop because it keeps missing steps (``[cadence]`` of
+        ``data/live.toml``), or None: ``max_consecutive_missed`` steps missed in a row, or more
+        than ``max_missed_fraction`` of the steps whose boundaries fell in the last
+        ``missed_window`` seconds."""
+        cfg = self.config
+        boundary, t, skipped = result.steps[-1]
+        if skipped >= cfg.max_consecutive_missed:
+            return (f"loop too slow: {skipped} consecutive control steps missed before t = {t:.2f} s "
+                    f"(limit {cfg.max_consecutive_missed:g}, [cadence] of data/live.toml)")
+        if boundary < cfg.missed_window - 1e-9:
+            return None
+        lo = boundary - cfg.missed_window
+        due = missed = 0
+        for b, _, n in reversed(result.steps):
+            if b <= lo + 1e-9:
+                break
+            due += 1 + n
+            missed += n
+        if due and missed / due > cfg.max_missed_fraction:
+            return (f"loop too slow: {missed} of {due} control steps missed in the {cfg.missed_window:g} s "
+                    f"before t = {t:.2f} s (limit {100 * cfg.max_missed_fraction:g} %, [cadence] of "
+                    "data/live.toml)")
+        return None
 
     def _robot_silent(self, link, t, session_log, result) -> bool:
         """Take the robot's status frames (logged); True, after a stop frame, when none has
@@ -998,7 +1095,8 @@ class Session:
         if self.emulator is not None and not self.realtime:
             self.emulator.poll(timeout=0.05)
 
-    def _log(self, session_log, result, t, pose, est, ref, command, flags, FLAGS):
+    def _log(self, session_log, result, t, pose, est, ref, command, flags, FLAGS, feedback=None,
+             latency=None):  # fmt: skip
         measured = (pose.x, pose.y, pose.psi) if pose is not None else (math.nan,) * 3
         state = est.state() if est is not None else np.full(6, math.nan)
         if est is not None and not est.valid:
@@ -1017,7 +1115,10 @@ class Session:
                    "vy_est": state[4], "wz_est": state[5], "X_ref": refpose[0], "Y_ref": refpose[1],
                    "psi_ref": refpose[2], "gamma_AR": command[0], "gamma_AL": command[1],
                    "zeta": command[2], "solve_time": command[3], "flags": flags,
-                   "beat_time": (t - self._beat_start) % self.robot.period}  # fmt: skip
+                   "beat_time": (t - self._beat_start) % self.robot.period,
+                   "latency": math.nan if latency is None else latency}  # fmt: skip
+            if feedback is not None:
+                row |= dict(zip(("X_fb", "Y_fb", "psi_fb", "vx_fb", "vy_fb", "wz_fb"), feedback, strict=True))
             session_log.append(row)
 
     # --- background use with a stop button -------------------------------------------------
