@@ -391,30 +391,84 @@ class StallCamera:
         return self.base.render(self.emulator.pose())
 
 
-def test_stalled_loop_skips_the_missed_steps(tmp_path):
-    """Real-time pacing on a simulated clock; the loop stalls 3 s at t = 1.5 s. Before: three
-    catch-up commands within 0.2 s (each restarting the fin beat), then 90 frames back to back.
-    Now: steps 2, 3 and 4 are skipped and logged, the next command goes at t = 5 s, the frames
-    resume at the frame rate."""
+@pytest.mark.parametrize(("stall", "commands", "skipped"), [
+    (1.2, [1.0, 2.7, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0], []),         # step 2 late (at 2.7 s), none missed
+    (2.0, [1.0, 3.5, 4.0, 5.0, 6.0, 7.0, 8.0], [(3.5, 1)]),      # step 2 missed, step 3 late
+])  # fmt: skip
+def test_a_stalled_loop_sends_the_late_step_and_skips_only_missed_ones(tmp_path, stall, commands, skipped):
+    """Real-time pacing on a simulated clock; the loop stalls at t = 1.5 s. A step whose boundary
+    passed during the stall is sent at the first frame after it (late); a step wholly missed (no
+    frame before the next boundary) is skipped, not replayed; the frames resume at the frame rate
+    (no burst)."""
     import numpy as np
 
     from fishlab.hardware.emulator import SimClock
     from fishlab.sessionlog import FLAGS, read_session
 
     session = _session(tmp_path, clock=SimClock(), realtime=True,
-                       camera=lambda emu: StallCamera(emu, 45, 3.0))  # fmt: skip
+                       camera=lambda emu: StallCamera(emu, 45, stall))  # fmt: skip
     result = session.run(8.0)
     assert result.reason == "completed"
     _, log = read_session(result.log_dir)
     t, flags = log["t"], log["flags"]
-    commands = t[(flags & FLAGS["new_command"]) > 0]
-    np.testing.assert_allclose(commands, [1.0, 5.0, 6.0, 7.0, 8.0], atol=1e-6)
-    ((t_skip, n),) = result.skipped_steps
-    assert n == 3 and t_skip == pytest.approx(4.5, abs=1 / 30)
-    assert np.sum((flags & FLAGS["steps_skipped"]) > 0) == 1
-    after = t[t > 4.4]
+    sent = t[(flags & FLAGS["new_command"]) > 0]
+    np.testing.assert_allclose(sent, commands, atol=1e-6)
+    assert [(pytest.approx(a, abs=1e-6), n) for a, n in skipped] == result.skipped_steps
+    assert np.sum((flags & FLAGS["steps_skipped"]) > 0) == len(skipped)
+    ((t_late, delay),) = result.late_steps
+    assert t_late == pytest.approx(commands[1]) and delay == pytest.approx(commands[1] % 1.0)
+    assert np.sum((flags & FLAGS["step_late"]) > 0) == 1
+    # every command's latency (frame read to command written) and feedback are logged
+    steps = (flags & FLAGS["new_command"]) > 0
+    assert np.all(np.isfinite(log["latency"][steps])) and np.all(np.isnan(log["latency"][~steps]))
+    assert np.all(np.isfinite(log["X_fb"][steps])) and len(result.step_latencies) == len(commands)
+    after = t[t > 1.5 + stall - 0.1]
     assert np.diff(after).min() > 0.9 / 30  # no burst of frames
-    assert result.skipped_frames >= 85
+
+
+def test_a_loop_that_keeps_missing_steps_stops(tmp_path):
+    """A 3 s stall at t = 1.5 s misses steps 2 and 3 in a row: the session stops, saying so
+    (``[cadence] max_consecutive_missed = 2`` of data/live.toml), and sends the stop frame."""
+    from fishlab.hardware.emulator import SimClock
+
+    session = _session(tmp_path, clock=SimClock(), realtime=True,
+                       camera=lambda emu: StallCamera(emu, 45, 3.0))  # fmt: skip
+    result = session.run(8.0)
+    assert result.reason.startswith("loop too slow: 2 consecutive control steps missed before t = 4.50 s")
+    assert "[cadence]" in result.reason and result.skipped_steps == [(pytest.approx(4.5, abs=1e-6), 2)]
+    assert session.emulator.servo_log[-1].neutral  # fins stopped
+
+
+class SlowCamera:
+    """The emulator's camera, each read taking ``seconds`` of clock time (a slow driver)."""
+
+    def __init__(self, emulator, seconds: float):
+        self.emulator, self.base, self.calibration = emulator, emulator.camera, emulator.camera.calibration
+        self.seconds = seconds
+
+    def read(self):
+        self.emulator.clock.advance(self.seconds)
+        return self.base.render(self.emulator.pose())
+
+
+def test_a_loop_slower_than_the_camera_keeps_its_cadence(tmp_path):
+    """45 ms camera reads at speed 1 (real-time pacing on a simulated clock, so the test does not
+    depend on the machine's load): a command every t_s, each one at most one read late."""
+    import numpy as np
+
+    from fishlab.hardware.emulator import SimClock
+    from fishlab.sessionlog import FLAGS, read_session
+
+    session = _session(tmp_path, clock=SimClock(), realtime=True, camera=lambda emu: SlowCamera(emu, 0.045))
+    result = session.run(6.0)
+    assert result.reason == "completed" and result.skipped_steps == []
+    _, log = read_session(result.log_dir)
+    sent = log["t"][(log["flags"] & FLAGS["new_command"]) > 0]
+    assert len(sent) == 5  # t = 1, ..., 5 s (none at 0: the observer's warm-up; the 6th after 6 s)
+    np.testing.assert_allclose(np.floor(sent + 1e-9), [1, 2, 3, 4, 5])
+    assert np.all(sent - np.floor(sent + 1e-9) <= 0.045 + 1e-6)
+    # the robot obeyed: its watchdog never stopped the fins
+    assert not any(e.reason == "watchdog" for e in session.emulator.servo_log)
 
 
 # --- 4. the tracker never locks onto a decoy and never returns a clipped blob -------------------

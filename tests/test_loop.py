@@ -167,7 +167,8 @@ def test_loop_options_are_frozen_hashable_and_from_the_file():
     cfg = experiment_config()
     assert cfg.loop == DEFAULT and cfg.loop_paper_literal == EARLIER
     pipeline = cfg.pipeline_latency.total
-    assert DEFAULT == LoopOptions("beat_average", "beat_start", pipeline, True, True, "on_arrival")  # not source
+    # the source is not compared
+    assert DEFAULT == LoopOptions("beat_average", "beat_start", pipeline, True, True, "on_arrival")
     assert EARLIER == LoopOptions("instantaneous", "mid_beat", 0.35, False, False, "next_beat")
     assert len({DEFAULT, EARLIER, LoopOptions("beat_average", "beat_start", pipeline, True, True)}) == 2
     with pytest.raises(AttributeError):
@@ -209,10 +210,10 @@ def test_loop_options_validation(changes, match):
 
 @pytest.mark.parametrize(("old", "new", "match"), [
     ('sampling = "beat_start"', 'sampling = "end"', r"experiment.toml: \[loop\]: sampling = 'end' must be"),
-    ('latency = "pipeline"', "latency = 1.5", r"\[loop\] latency = 1.5 s must be < \[timing\] control_period"),
+    ('latency = "pipeline"', "latency = 1.5", r"\[loop\] latency = 1.5 s must be < \[timing\] control_"),
     ('latency = "pipeline"', 'latency = "fast"', r"\[loop\] latency = 'fast' must be a number of seconds or"),
     ("baud = 9600 ", "baud = 10.0 ", r"\[pipeline_latency\] baud = 10.0 .*300"),
-    ("command_frame_bytes = 23 ", "command_frame_bytes = 23.5 ", r"command_frame_bytes = 23.5 must be a whole"),
+    ("command_frame_bytes = 23 ", "command_frame_bytes = 23.5 ", r"command_frame_bytes = 23.5 must be"),
     ("walls = true ", 'walls = "yes" ', r"\[loop\] walls = 'yes' has type str, expected bool"),
     ("latency = 0.35 ", "latency = -1.0 ", r"\[loop_paper_literal\]: latency = -1.0 must be"),
 ])  # fmt: skip
@@ -301,7 +302,7 @@ def test_controller_sees_the_beat_averaged_view():
     spy = Spy()
     tr = sim.run_trial(spy, duration=6.0, seed=2, initial_state=X0)
     assert tr.info["loop"].feedback == "beat_average"
-    for k, (t, x_hat) in enumerate(spy.seen):
+    for t, x_hat in spy.seen:
         window, est, times = _window(tr, t)
         mean = est.mean(axis=0)
         np.testing.assert_allclose(x_hat[3:], mean[3:], rtol=1e-12, atol=1e-15)  # the beat's mean velocity
@@ -401,8 +402,8 @@ def test_ablation_cases():
     assert by["latency_one_beat"].loop.command_effect == "next_beat"
     assert by["latency_paper"].loop == DEFAULT.with_values(latency_s=EARLIER.latency_s)
     assert by["next_beat"].loop == DEFAULT.with_values(command_effect="next_beat")
-    assert by["without_sampling"].loop == DEFAULT.with_values(sampling="mid_beat", latency_s=EARLIER.latency_s,
-                                                              command_effect="next_beat")
+    assert by["without_sampling"].loop == DEFAULT.with_values(
+        sampling="mid_beat", latency_s=EARLIER.latency_s, command_effect="next_beat")
     assert by["servo_4v8"].run_kwargs()["servo"].supply_voltage == 4.8
     assert by["unit_scaling"].run_kwargs()["scaling"] == "unit"
     assert by["fitted_scaling"].run_kwargs()["scaling"] == "fitted"

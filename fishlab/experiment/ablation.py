@@ -12,7 +12,8 @@ The default loop (``[loop]`` of ``data/experiment.toml``) departs from the earli
 :func:`ablation_cases` lists the rows: the earlier loop, each change alone applied to it, all
 changes (the default), the default with each change removed, and sensitivity rows of the default
 (the paper's 0.35 s solve time as latency, on arrival; the next-beat rule, under which any latency
-in (0, T_p) delays every command by one beat, with the default's and with 0.35 s; servos at 4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1
+in (0, T_p) delays every command by one beat, with the default's and with 0.35 s; servos at 4.8 V;
+the pose at the beat boundary instead of the beat-averaged pose; K = 1
 instead of the identified scaling; every identified function as fitted, Table I's ``K_m`` included,
 instead of the validated ones of decision 12). :func:`run_ablation` runs
 both controllers on each row (same seeds for every row) and keeps the means over trials of every

@@ -436,18 +436,26 @@ class _Plant:
 class _FrameCamera:
     """Rendered frames located by the real marker tracker (``measurement="frames"``):
     :class:`fishlab.hardware.camera.SyntheticCamera` (pixel noise and blur from ``[frames]`` of
-    ``data/experiment.toml``) and :class:`fishlab.hardware.vision.MarkerTracker`."""
+    ``data/experiment.toml``) and :class:`fishlab.hardware.vision.MarkerTracker`; or, with
+    ``frames``, the images ``frames(i, t, true_state)`` gives (recorded video, the same frames
+    a live session reads)."""
 
-    def __init__(self, robot: RobotParams, rng: np.random.Generator, cfg: ExperimentConfig):
+    def __init__(self, robot: RobotParams, rng: np.random.Generator, cfg: ExperimentConfig, frames=None):
         self.camera = SyntheticCamera(robot=robot, noise_std=cfg.frame_noise_std,
                                       blur_sigma=cfg.frame_blur_sigma, rng=rng)  # fmt: skip
         self.tracker = MarkerTracker(self.camera.calibration, self.camera.spec)
+        self.frames = frames
+        self.index = 0
 
     def measure(self, times, states, rng=None) -> np.ndarray:
         out = np.full((len(times), 3), np.nan)
-        for i, x in enumerate(states):
-            psi = float(wrap_angle(x[2]))
-            pose = self.tracker.locate(self.camera.render(Pose(float(x[0]), float(x[1]), psi)))
+        for i, (t, x) in enumerate(zip(times, states, strict=True)):
+            if self.frames is None:
+                image = self.camera.render(Pose(float(x[0]), float(x[1]), float(wrap_angle(x[2]))))
+            else:
+                image = self.frames(self.index, float(t), x)
+            self.index += 1
+            pose = self.tracker.locate(image)
             if pose is not None:
                 out[i] = (pose.x, pose.y, pose.psi)
         return out
@@ -474,6 +482,7 @@ def run_trial(
     walls: WallParams | None = None,
     servo: ServoParams | None = None,
     blade: str = "full",
+    frames=None,
 ) -> Trial:
     """Run one closed-loop trial on the fin-resolved plant (see the module docstring).
 
@@ -526,6 +535,10 @@ def run_trial(
         docs/design.md, decision 4) includes the body's motion ``V_b + omega x p(r)`` in each
         span element's normal velocity, ``"reduced"`` only the fin's rotation ``-r gdot`` (the
         form whose averages are (11)-(13), decision 3). Ignored by ``plant_model="averaged"``.
+    frames : callable, optional
+        With ``measurement="frames"``: ``frames(i, t, true_state) -> BGR image`` of frame ``i`` at
+        ``t`` (s), instead of rendering the plant's pose (e.g. recorded video, or the frames a live
+        session reads: ``tests/test_loop_policy.py`` feeds both runners the same frames).
 
     Returns
     -------
@@ -586,7 +599,11 @@ def run_trial(
         raise ValueError(f"initial_state: the robot's centre {tuple(x0[:2])} m must start at least "
                          f"{walls_obj.radius:g} m inside the tank walls (or run without walls)")  # fmt: skip
 
-    sensor = _FrameCamera(plant_robot, rng_frames, cfg) if measurement == "frames" else camera
+    if frames is not None and measurement != "frames":
+        raise ValueError("run_trial: frames needs measurement='frames'")
+    if frames is not None and not callable(frames):
+        raise ValueError("run_trial: frames must be callable: frames(i, t, true_state) -> image")
+    sensor = _FrameCamera(plant_robot, rng_frames, cfg, frames) if measurement == "frames" else camera
     observer = PoseObserver(epsilon=observer_epsilon)
     frame_dt = 1.0 / camera.frame_rate
     n_frames = math.floor(duration / frame_dt + _EPS) + 1
