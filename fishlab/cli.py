@@ -370,7 +370,9 @@ def _live(args) -> int:
         if "status" in holder:
             holder["status"].close()
     err = result.position_error()
-    print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent; "
+    missed = sum(n for _, n in result.skipped_steps)
+    print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent, "
+          f"{len(result.steps)} control steps ({len(result.late_steps)} late, {missed} missed); "
           f"log: {result.log_dir}")  # fmt: skip
     if len(err):
         print(f"position error: mean {err.mean():.3f} m, final {err[-1]:.3f} m")

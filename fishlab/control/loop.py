@@ -1,4 +1,4 @@
-"""The loop's decisions, one object for the simulation and the live session (docs/design.md, decision 16).
+"""The loop's decisions, one object for the simulation and the live session (docs/design.md, decision 13).
 
 A :class:`LoopPolicy` is built from :class:`fishlab.settings.LoopOptions` (``[loop]`` of
 ``data/experiment.toml``) and the loop's timing. Both runners, :func:`fishlab.experiment.run_trial`

@@ -15,7 +15,7 @@ One trial (:func:`run_trial`) reproduces the experiment's loop in simulated time
   state. Its heading is continuous; before it is handed over, it is moved by a multiple of
   ``2 pi`` onto the branch nearest ``psi_r`` (the same physical heading).
 * **The loop** (:class:`fishlab.settings.LoopOptions`, ``[loop]`` of ``data/experiment.toml``;
-  docs/design.md, decisions 7, 9 and 16): its decisions are :class:`fishlab.control.loop.LoopPolicy`'s,
+  docs/design.md, decisions 7, 9 and 13): its decisions are :class:`fishlab.control.loop.LoopPolicy`'s,
   the same object the live session uses. A control step every ``t_s = 1 s``, taken at the first
   camera frame at or after ``t_k = k t_s`` (``[timing]``); the controller gets the policy's
   feedback view (``feedback="beat_average"``: the estimates of the last ``T_p`` seconds averaged,
