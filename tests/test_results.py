@@ -77,7 +77,7 @@ def test_trial_diagnostics():
     tr = run_trial(Const(40.0), duration=4.0, initial_state=[-0.5, 0.6, 0.0, 0, 0, 0],
                    loop=LoopOptions.paper_literal())  # no walls: the robot may start outside  # fmt: skip
     d = results.trial_diagnostics(tr)
-    assert d["saturated"] == 1.0
+    assert d["saturated"] == 0.75  # every step after the observer's warm-up (none at t = 0)
     assert d["outside_tank"] > 0.5  # starts half a metre outside the enclosed area
     assert d["max_position_error_m"] >= d["final_position_error_m"] > 0
 
@@ -88,8 +88,10 @@ def test_averaged_plant_model_is_the_averaged_model():
     c = Const(20.0)
     tr = run_trial(c, duration=5.0, initial_state=x0, measurement="exact", plant_model="averaged",
                    scaling="unit", loop=LoopOptions.paper_literal())  # fmt: skip
-    still = FinBeat(r.gamma0, 0.0, 0.5, 1.0)
-    traj = simulate_averaged(r, [BeatPair(still, still)] + [c.command.beats(r)] * 5, x0)
+    still, neutral = FinBeat(r.gamma0, 0.0, 0.5, 1.0), FinBeat(r.gamma0, 0.0, 1.0, 1.0)
+    # still to the first beat start, a neutral beat (no command in the observer's warm-up), then c
+    beats = [BeatPair(still, still), BeatPair(neutral, neutral)] + [c.command.beats(r)] * 4
+    traj = simulate_averaged(r, beats, x0)
     np.testing.assert_allclose(tr.state, traj.at(tr.t), atol=1e-12)
     with pytest.raises(ValueError, match="plant_model"):
         run_trial(c, duration=1.0, plant_model="cfd")
