@@ -346,7 +346,13 @@ def test_signal_to_a_live_process_sends_the_stop_frame(tmp_path, name, mode):
     assert after and after[0].reason == "stop" and after[0].noticed_at - t_signal < 0.5
     (folder,) = list(logs.iterdir())
     header, data = read_session(folder)
-    assert len(data["t"]) > 30 and header["end"]["reason"] == f"interrupted by {name}"
+    assert header["end"]["reason"] == f"interrupted by {name}"
+    # the log holds the rows up to the signal: the command the robot obeyed, and frames after it
+    # (how many frames a real-time loop reads in 0.3 s depends on the machine's load)
+    from fishlab.sessionlog import FLAGS
+
+    sent = (data["flags"] & FLAGS["new_command"]) > 0
+    assert sent.any() and data["t"][-1] > data["t"][sent][0] and len(data["t"]) > 10
 
 
 # --- 3. one host per robot port ----------------------------------------------------------------
