@@ -186,7 +186,7 @@ def test_live_prints_its_closing_line_after_a_signal_then_ends_by_it(tmp_path, n
             proc.wait()
     text = out.read_text()
     assert proc.returncode == -signum, (text, err.read_text()[-2000:])
-    assert f"ended: interrupted by {name}; " in text and "commands sent; log: " in text
+    assert f"ended: interrupted by {name}; " in text and "commands sent, " in text and "; log: " in text
     assert "Traceback" not in err.read_text()
 
 
