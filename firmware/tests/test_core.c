@@ -565,7 +565,7 @@ static void test_embedded_stop_and_lost_crc_byte(void)
     /* A command whose payload is, byte for byte, the raw stop frame of the same epoch: fed one
      * byte at a time, only the command is decoded (COBS: no delimiter inside a frame). */
     uint8_t raw_stop[FC_STOP_RAW_LEN], wire[FC_MAX_WIRE_LEN * 2];
-    fc_command k = command(0x0F0F0F0Fu, 7854, 0, 0, 0), got;
+    fc_command k = command(0x0F0F0F0Fu, 7854, 0, 0, 0), got = k;
     fc_decoder d;
     size_t n, m, i;
     int hits = 0;
