@@ -24,6 +24,7 @@ from fishlab.hardware.link import (
     Command,
     FrameDecoder,
     RobotLink,
+    cobs_decode,
     cobs_encode,
     crc16_ccitt_false,
     encode_command,
@@ -276,6 +277,65 @@ def test_robot_core_c_vs_python_obeys_the_same_frames_and_reports_the_same_state
             assert c.status() == p.status()
             assert np.allclose(c.servo_angles(), p.servo_angles(), atol=2e-5, rtol=0)
     assert obeyed > 500  # measured: 596 obeyed of 3742 decoded (the rest stale or beyond the limits)
+
+
+def _signed_stream(rng, n_frames):
+    """Authenticated traffic: frames signed with the test key (some with another key, some plain,
+    some with a random MAC under a valid CRC), epochs moving ahead and back, garbage, bit flips."""
+    other = bytes(range(1, 33))
+    epoch = int(rng.integers(1, 2**31))
+    seq, parts, signed = 0, [], set()
+    for _ in range(n_frames):
+        if rng.random() < 0.1:
+            epoch = (epoch + int(rng.integers(-3, 4))) & 0xFFFFFFFF
+        seq = (seq + int(rng.integers(-1, 3))) & 0xFFFF
+        cmd = (stop_command(seq, epoch) if rng.random() < 0.15 else
+               Command(seq=seq, amp_right=float(rng.uniform(0, 0.75)), amp_left=float(rng.uniform(0, 0.7)),
+                       zeta=float(rng.uniform(0.25, 3.6)), epoch=epoch))  # fmt: skip
+        r = rng.random()
+        if r < 0.7:
+            frame = encode_command(cmd, key=fw.TEST_KEY)
+            signed.add(cmd.quantised())
+        elif r < 0.8:
+            frame = encode_command(cmd, key=other)
+        elif r < 0.9:
+            frame = encode_command(cmd)
+        else:  # a random MAC, the CRC made valid
+            raw = cobs_decode(encode_command(cmd, key=fw.TEST_KEY)[1:-1])[:-10] + rng.bytes(8)
+            frame = b"\x00" + cobs_encode(raw + crc16_ccitt_false(raw).to_bytes(2, "big")) + b"\x00"
+        if rng.random() < 0.1:
+            f = bytearray(frame)
+            f[int(rng.integers(0, len(f)))] ^= 1 << int(rng.integers(0, 8))
+            frame = bytes(f)
+        parts.append(frame)
+        if rng.random() < 0.1:
+            parts.append(rng.bytes(int(rng.integers(0, 60))))
+    return b"".join(parts), signed
+
+
+def test_c_and_python_agree_in_the_authenticated_mode(library):
+    """Decoder and robot core with the test key, C against the Python specification, on signed,
+    forged, foreign-key and plain frames: the same frames obeyed, the same counters, the same
+    signed status frames byte for byte; no frame without the key's MAC is ever obeyed."""
+    rng = np.random.default_rng(31)
+    obeyed, refused = 0, 0
+    for _ in range(60):
+        data, signed = _signed_stream(rng, int(rng.integers(5, 60)))
+        dc, dp = fw.CFrameDecoder(library, key=fw.TEST_KEY), FrameDecoder(statuses=False, key=fw.TEST_KEY)
+        c, p = fw.FirmwareCore(library=library, key=fw.TEST_KEY), fw.FirmwareModel(key=fw.TEST_KEY)
+        for chunk in _chunks(rng, data):
+            assert dc.feed(chunk) == dp.feed(chunk)
+            got_c, got_p = c.feed(chunk), p.feed(chunk)
+            assert got_c == got_p and set(got_p) <= signed  # only frames with the key's MAC
+            obeyed += len(got_p)
+            dt = int(rng.integers(0, 400_000))
+            assert c.tick_us(dt) == p.tick_us(dt)  # signed status (and limits) frames
+            assert c.status() == p.status()
+        for k in ("bytes_in", "frames", "crc_errors", "malformed", "invalid", "discarded_bytes", "bad_mac",
+                  "missing_mac", "unkeyed_mac"):  # fmt: skip
+            assert getattr(dc.stats, k) == getattr(dp.stats, k), k
+        refused += p.status()["auth_failures"]
+    assert obeyed > 200 and refused > 300  # measured: 388 obeyed, 536 refused for their MAC
 
 
 # peak rate of eq. (9): gamma_A pi (zeta + 1) / T_p (power stroke), / zeta more in the recovery;

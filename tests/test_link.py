@@ -470,3 +470,26 @@ def test_robot_link_draws_an_epoch_per_session_and_reads_status_frames():
         assert c.stop().epoch == 12345
     with pytest.raises(ValueError, match="epoch"):
         RobotLink("loop://", epoch=-1)
+
+
+def test_the_authenticated_decoder_accepts_nothing_without_the_key():
+    """10^6 random bytes, and 20000 forged frames (a random MAC under a valid CRC: a transmitter
+    without the key) between valid signed ones: only the signed frames come out."""
+    from fishlab.hardware.link import MAC_LEN
+
+    key = bytes(range(32))
+    rng = np.random.default_rng(20261213)
+    dec = FrameDecoder(key=key)
+    assert dec.feed(rng.integers(0, 256, 10**6, dtype=np.uint8).tobytes()) == [] and dec.stats.frames == 0
+    sent, parts = [], []
+    for k in range(20000):
+        cmd = Command(seq=k % 65536, amp_right=0.3, amp_left=float(rng.uniform(0, 0.6)), zeta=2.0, epoch=77)
+        raw = cobs_decode(encode_command(cmd, key=key)[1:-1])
+        forged = raw[: -2 - MAC_LEN] + rng.bytes(MAC_LEN)
+        parts.append(_rewire(forged + crc16_ccitt_false(forged).to_bytes(2, "big")))
+        if k % 4 == 0:
+            parts.append(encode_command(cmd, key=key))
+            sent.append(cmd.quantised())
+    dec = FrameDecoder(key=key)
+    assert dec.feed(b"".join(parts)) == sent
+    assert dec.stats.bad_mac == 20000 and dec.stats.frames == len(sent)
