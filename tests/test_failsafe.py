@@ -780,3 +780,15 @@ def test_header_that_is_not_an_object_gives_one_clear_error(tmp_path, content):
     with pytest.raises(ValueError, match=r"header\.json"):
         read_session(folder)
     assert main(["--session", str(folder), "--fast"]) == 1
+
+
+def test_a_stall_at_the_end_is_not_a_completed_session(tmp_path):
+    """A 3 s stall at t = 5.5 s of an 8 s session: the boundaries 6 and 7 s pass with no frame
+    before the end, two missed steps in a row: the session says so instead of "completed"."""
+    from fishlab.hardware.emulator import SimClock
+
+    session = _session(tmp_path, clock=SimClock(), realtime=True,
+                       camera=lambda emu: StallCamera(emu, 165, 3.0))  # fmt: skip
+    result = session.run(8.0)
+    assert result.reason.startswith("loop too slow: 2 consecutive control steps missed before the end")
+    assert result.skipped_steps == [(8.0, 2)]

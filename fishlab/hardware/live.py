@@ -925,7 +925,7 @@ class Session:
         while True:
             t = frame_index * frame_dt if not self.realtime else clock.now() - t0
             if t > duration + 1e-9:
-                result.reason = "completed"
+                result.reason = self._end_of_session(duration, result)
                 return
             if self._stop_event.is_set():
                 result.reason = self._stop_reason or "stopped by user"
@@ -1021,6 +1021,23 @@ class Session:
                     clock.sleep(wait)
             else:
                 clock.sleep(t0 + frame_index * frame_dt - clock.now())
+
+    def _end_of_session(self, duration: float, result: SessionResult) -> str:
+        """``"completed"``, or why not: steps whose boundaries fell before the end and were never
+        taken (a stall at the end) are missed steps too (a boundary at the end itself is not),
+        and ``max_consecutive_missed`` of them stop the session as during it."""
+        t_s = self.config.sample_time
+        last_k = math.ceil(duration / t_s - 1e-9) - 1  # boundaries before the end
+        taken = round(result.steps[-1][0] / t_s) if result.steps else -1
+        missed = last_k - taken
+        if missed <= 0:
+            return "completed"
+        result.skipped_steps.append((duration, missed))
+        if missed >= self.config.max_consecutive_missed:
+            return (f"loop too slow: {missed} consecutive control steps missed before the end at "
+                    f"{duration:.2f} s (limit {self.config.max_consecutive_missed:g}, [cadence] of "
+                    "data/live.toml)")
+        return "completed"
 
     def _count_step(self, step, result: SessionResult, FLAGS) -> int:
         """Record a due step's lateness and the steps wholly missed before it; the log's flags."""
