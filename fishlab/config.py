@@ -9,7 +9,9 @@ May import: the standard library only (this is the bottom of the package).
 
 from __future__ import annotations
 
+import hashlib
 import importlib.resources
+import json
 import math
 import os
 import tomllib
@@ -19,11 +21,15 @@ from typing import NamedTuple
 __all__ = [
     "CHECKOUT",
     "DATA_DIR",
+    "INPUT_SCOPES",
     "MAX_FILE_SIZE",
     "Bound",
     "ParameterError",
     "check_bounds",
     "data_path",
+    "fingerprint",
+    "input_digests",
+    "input_files",
     "load_toml_table",
     "read_toml_strict",
     "results_root",
@@ -75,6 +81,71 @@ def sessions_root() -> Path:
     """Default folder of live-session logs: ``data/sessions`` of the checkout (git-ignored), else
     ``./sessions`` in the working directory (never inside an installed package)."""
     return CHECKOUT / "data" / "sessions" if CHECKOUT is not None else Path.cwd() / "sessions"
+
+
+# --- the inputs a result depends on ------------------------------------------------------------
+#: The scopes of :func:`input_files`.
+INPUT_SCOPES = ("code", "results")
+#: Folders under ``data/`` that hold no inputs: a user's live-session logs (git-ignored).
+_DATA_NOT_INPUTS = ("sessions", "__pycache__")
+
+
+def input_files(scope: str = "code", checkout: Path | None = None) -> list[tuple[str, Path]]:
+    """The files a result depends on, as ``(name, path)`` pairs in a fixed order.
+
+    ``scope="code"``: the package's ``.py`` sources and ``data/*.toml`` (named ``fishlab/...``
+    and ``data/<file>``, in an installed wheel too): what a closed-loop trial depends on, the key
+    of the sweep cache (:func:`fishlab.experiment.sweep.code_hash`).
+
+    ``scope="results"``: what ``fishlab reproduce``'s results depend on, in a checkout (default
+    :data:`CHECKOUT`, or the repository root ``checkout``): ``fishlab/**/*.py``, every file under
+    ``data/`` but its documentation (``*.md``) and the git-ignored session logs
+    (``data/sessions/``), and the notebooks ``notebooks/NN_*.ipynb``. What cannot change a result
+    is left out: ``tests/``, ``benchmarks/``, ``docs/``, ``README.md``.
+
+    Raises ``ValueError`` for another scope, ``RuntimeError`` for ``"results"`` outside a
+    checkout.
+    """
+    if scope not in INPUT_SCOPES:
+        raise ValueError(f"input_files: scope {scope!r} is not one of {INPUT_SCOPES}")
+    if scope == "code":
+        package = _package_root().resolve()
+        files = [(p.relative_to(package.parent).as_posix(), p) for p in sorted(package.rglob("*.py"))]
+        return files + [(f"data/{p.name}", p) for p in sorted(DATA_DIR.glob("*.toml"))]
+    root = CHECKOUT if checkout is None else Path(checkout)
+    if root is None:
+        raise RuntimeError("input_files: the results' inputs (notebooks, data/) exist only in a checkout")
+    root = root.resolve()
+    files = [p for p in (root / "fishlab").rglob("*.py")]
+    files += [p for p in (root / "data").rglob("*") if p.is_file() and p.suffix != ".md"
+              and not set(p.relative_to(root / "data").parts[:-1]) & set(_DATA_NOT_INPUTS)]  # fmt: skip
+    files += list((root / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+    return sorted((p.relative_to(root).as_posix(), p) for p in files)
+
+
+def _input_bytes(path: Path) -> bytes:
+    """A file's contents as an input: a notebook by its cells' types and sources only (outputs,
+    execution counts and metadata cannot change what it computes), any other file as it is."""
+    if path.suffix != ".ipynb":
+        return path.read_bytes()
+    cells = json.loads(path.read_text(encoding="utf-8"))["cells"]
+    sources = [[c["cell_type"], "".join(c["source"]) if isinstance(c["source"], list) else c["source"]]
+               for c in cells]  # fmt: skip
+    return json.dumps(sources, ensure_ascii=False).encode()
+
+
+def fingerprint(files: list[tuple[str, Path]]) -> str:
+    """sha256 (hex) of ``files`` (:func:`input_files`): every name and its contents, in order."""
+    h = hashlib.sha256()
+    for name, path in files:
+        h.update(name.encode() + b"\0" + _input_bytes(path) + b"\0")
+    return h.hexdigest()
+
+
+def input_digests(files: list[tuple[str, Path]]) -> dict[str, str]:
+    """``{name: sha256 (hex) of its contents}`` of ``files`` (:func:`input_files`), to say which
+    inputs changed when two fingerprints differ."""
+    return {name: hashlib.sha256(_input_bytes(path)).hexdigest() for name, path in files}
 
 
 class ParameterError(ValueError):

@@ -93,7 +93,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fishlab.config import DATA_DIR, ParameterError, results_root
+from fishlab.config import ParameterError, fingerprint, input_files, results_root
 from fishlab.experiment.simulation import CONTROLLERS, PLANT_MODELS, Trial, run_trial
 from fishlab.metrics import EXTRA_METRIC_KEYS, HEADING_STEP_TIME, METRIC_KEYS
 from fishlab.settings import LoopOptions
@@ -455,19 +455,11 @@ def _error_row(spec: TrialSpec, key: str, error: str, wall_time: float) -> dict:
 
 
 # --- the code the results depend on ----------------------------------------------------------
-_PACKAGE = Path(__file__).resolve().parents[1]
-
-
 def code_hash() -> str:
     """sha256 (hex) of the fishlab package's ``.py`` sources and ``data/*.toml``: the code and
-    data every trial depends on (paths and contents; ``__pycache__`` and results excluded)."""
-    h = hashlib.sha256()
-    # named the same in a checkout (data/) and an installed wheel (fishlab/data/)
-    files = [(p.relative_to(_PACKAGE.parent).as_posix(), p) for p in sorted(_PACKAGE.rglob("*.py"))]
-    files += [(f"data/{p.name}", p) for p in sorted(DATA_DIR.glob("*.toml"))]
-    for name, path in files:
-        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()
+    data every trial depends on (paths and contents; ``__pycache__`` and results excluded), the
+    fingerprint of :func:`fishlab.config.input_files` ``("code")``."""
+    return fingerprint(input_files("code"))
 
 
 @lru_cache(maxsize=1)
