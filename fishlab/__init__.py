@@ -14,7 +14,8 @@ of the import graph, ``tests/test_layout.py``, checks it):
 4. **hardware** — :mod:`fishlab.hardware` (vision, camera, link, emulator, live session);
 5. **experiment** — :mod:`fishlab.experiment` (trials, claims, studies);
 6. **presentation** — :mod:`fishlab.viz`;
-7. **applications** — :mod:`fishlab.cli` (the ``fishlab`` command), :mod:`fishlab.reproduce` and
+7. **applications** — :mod:`fishlab.cli` (the ``fishlab`` command), :mod:`fishlab.reproduce`,
+   :mod:`fishlab.publish` (the README's results and figures from the computation) and
    every subpackage's command line (``X/cli.py``, ``X/__main__.py``, ``python -m fishlab.X``).
 
 Short public paths: ``fishlab.sim``, ``fishlab.vision``, ``fishlab.link``, ``fishlab.live``,

@@ -1,5 +1,5 @@
-"""The ``fishlab`` command line: ``reproduce``, ``table1``, ``simulate``, ``trial``, ``sweep``, ``emulate``,
-``live``.
+"""The ``fishlab`` command line: ``reproduce``, ``readme``, ``table1``, ``simulate``, ``trial``, ``sweep``,
+``emulate``, ``live``.
 
 Every error names the flag it is about, in that flag's units, on one line (exit code 2).
 """
@@ -128,6 +128,21 @@ def _reproduce(args) -> int:
         return 2
     print(summary.read_text())
     print(f"wrote {summary.parent} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _readme(args) -> int:
+    from fishlab import publish as pub
+    from fishlab.config import results_root
+
+    results = Path(args.results) if args.results else results_root()
+    try:
+        written = pub.publish(results, allow_fast=args.allow_fast)
+    except (pub.PublishRefusedError, ValueError) as exc:
+        print(f"fishlab readme: {exc}", file=sys.stderr)
+        return 2
+    for path in written:
+        print(f"wrote {path}")
     return 0
 
 
@@ -480,6 +495,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s without output and without kernel CPU use before a notebook counts as "
                         "stalled (default: 600)")  # fmt: skip
     p.set_defaults(func=_reproduce)
+
+    p = command("readme", "update README.md's results blocks, docs/figures/ and docs/results/manifest.json "
+                "from a finished `fishlab reproduce` run (reproduce does this itself after a full run)")
+    p.add_argument("--results", default=None, help="the run's folder (default: <repository>/results)")
+    p.add_argument("--allow-fast", action="store_true",
+                   help="accept a FISHLAB_FAST run (for developing; the record says so and the tests fail "
+                        "until a full run)")  # fmt: skip
+    p.set_defaults(func=_readme)
 
     p = command("table1", "print Table I and the derived constants")
     p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")

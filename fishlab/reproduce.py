@@ -6,6 +6,12 @@ and ``results/summary.md``: Table I with the derived model constants
 (:func:`fishlab.viz.tables.table1_markdown`), then every table the notebooks wrote into
 ``results/tables/`` (in file-name order).
 
+After a run that may stand for the reproduction (every notebook, full mode, Table I's robot, code
+unchanged during the run: :func:`fishlab.publish.refusal`), it also publishes: the README's
+results blocks (saved by the notebooks under ``results/readme/``), ``docs/figures/`` and the
+record ``docs/results/manifest.json`` (:func:`fishlab.publish.publish`). Any other run says why it
+left them alone. ``results/run.json`` records each successful run's settings.
+
 Progress: one bar per notebook over its code cells, with the running cell and its elapsed time.
 A stall watchdog stops a notebook, naming the cell, when its kernel neither outputs nor uses CPU
 for ``stall_timeout`` s (default 600 s); the notebook then runs once more with a fresh kernel (a
@@ -22,7 +28,8 @@ import subprocess
 import time
 from pathlib import Path
 
-from fishlab.config import CHECKOUT, results_root
+from fishlab import publish as pub
+from fishlab.config import CHECKOUT, fingerprint, input_files, results_root
 from fishlab.params import RobotParams
 from fishlab.viz.tables import table1_markdown
 
@@ -170,14 +177,17 @@ def _kernel_config(runtime: Path):
 
 
 def reproduce(results: Path | None = None, only: list[str] | None = None, timeout: int = 1800,
-              stall_timeout: float | None = None) -> Path:
+              stall_timeout: float | None = None, publish: bool = True) -> Path:
     """Execute the notebooks (all, or those whose names contain one of ``only``) into ``results``.
 
     Shows one progress bar per notebook over its code cells (with the running cell and its
     elapsed time as a heartbeat). ``timeout`` (s) bounds each cell; ``stall_timeout`` (s, default
     :data:`STALL_TIMEOUT`) bounds how long the kernel may go without output and without using
     CPU (:class:`StallWatchdog`); a notebook that stalls, or whose kernel dies, runs once more
-    from the start with a fresh kernel. Returns the path of ``summary.md``. Raises
+    from the start with a fresh kernel. With ``publish`` (default) a run that may stand for the
+    reproduction then updates the README's results, ``docs/figures/`` and their record
+    (:mod:`fishlab.publish`); any other run prints why it did not. Returns the path of
+    ``summary.md``. Raises
     ``RuntimeError`` naming the notebook and cell that failed, or stalled twice; the partially
     executed notebook is still written for inspection.
     """
@@ -204,6 +214,8 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     todo = [nb for nb in todo_all if not only or any(key in nb.name for key in only)]
     if not todo:
         raise RuntimeError(f"no notebook matches {only!r} in {NOTEBOOK_DIR}")
+    (results / pub.RUN_FILE).unlink(missing_ok=True)  # a failed run leaves no record of success
+    inputs = fingerprint(input_files("results")) if CHECKOUT is not None else None
     timings: dict[str, float] = {}
     for number, path in enumerate(todo, start=1):
         start = time.perf_counter()
@@ -254,7 +266,16 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
                     bar.close()
         timings[path.name] = time.perf_counter() - start
         nbformat.write(nb, results / "notebooks" / path.name)
-    return write_summary(results, timings)
+    summary = write_summary(results, timings)
+    pub.write_run_record(results, [p.name for p in todo], inputs)
+    if publish:
+        try:
+            written = pub.publish(results)
+            print(f"published {len(written)} files: README.md's results blocks, {pub.FIGURE_DIR}/, "
+                  f"{pub.MANIFEST}")
+        except pub.PublishRefusedError as exc:
+            print(exc)
+    return summary
 
 
 def _number(code_cells: list[int], cell_index: int) -> int:

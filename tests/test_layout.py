@@ -1,7 +1,7 @@
 """The package's layers: every import, at module level or inside a function, points down.
 
 Layers (``fishlab/__init__.py``): core <- symbolic, scaling, identification <- control <-
-hardware <- experiment <- viz <- cli, reproduce (and every subpackage's command line,
+hardware <- experiment <- viz <- cli, reproduce, publish (and every subpackage's command line,
 ``X/cli.py`` and ``X/__main__.py``: applications too, so they may print tables from viz).
 Within a layer a module may import its own subpackage and the layer's other members only where
 the table below allows it.
@@ -41,7 +41,7 @@ def layer(module: str) -> str:
     head = parts[1]
     if head in CORE:
         return "core"
-    if head in ("cli", "reproduce", "__main__") or parts[-1] in ("cli", "__main__"):
+    if head in ("cli", "reproduce", "publish", "__main__") or parts[-1] in ("cli", "__main__"):
         return "app"  # the applications, and every subpackage's command line (X/cli.py, X/__main__.py)
     if head in fishlab.ALIASES.values() or f"fishlab.{head}" in fishlab.ALIASES:
         return layer(fishlab.ALIASES[f"fishlab.{head}"])
