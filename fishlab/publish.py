@@ -68,7 +68,7 @@ RUN_FILE = "run.json"
 #: A generated block of the README: ``<!-- results: name -->``, the block, ``<!-- /results -->``.
 BLOCK_PATTERN = re.compile(r"<!-- results: ([a-z0-9_]+) -->\n(.*?)\n?<!-- /results -->", re.DOTALL)
 #: What to run when the record and the checkout disagree.
-REGENERATE = ("run `fishlab reproduce` (full mode, Table I's robot; about 10 minutes on 2 cores) to "
+REGENERATE = ("run `fishlab reproduce` (full mode, Table I's robot) to "
               "regenerate README.md's results blocks, docs/figures/ and docs/results/manifest.json, "
               "then commit all three")  # fmt: skip
 
