@@ -134,7 +134,7 @@ def test_summary_table_and_figure(tiny_map):
     text = tables.claims_map_markdown(summary, tiny_map.results, "notes")
     assert "## Beyond the paper: the claims map" in text and text.count("J3 x") >= 4
     fig, axes = claims_map_figure(tiny_map.results)
-    assert axes.shape == (5, 1)
+    assert axes.shape == (1, 1)  # one facet: one panel, its five claims as blocks of rows
     import matplotlib.pyplot as plt
 
     plt.close(fig)

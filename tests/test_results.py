@@ -114,21 +114,35 @@ def test_figures_build(experiment):
 
 def test_figures_explain_themselves(experiment):
     import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
 
     fig, axes = figures.fig4_trajectories({k: v[0] for k, v in experiment.trials.items()})
     assert axes[0].get_xlim() == axes[1].get_xlim() and axes[0].get_ylim() == axes[1].get_ylim()
-    labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
-    assert any("wall margin" in lab for lab in labels) and any(lab.startswith("tank ") for lab in labels)
+    # one legend for both panels, outside the tank, naming every marker and line
+    assert all(ax.get_legend() is None for ax in axes) and len(fig.legends) == 1
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    for want in ("tank wall (2.3 m x 1.2 m)", "reference start", "Backstepping start", "Backstepping end",
+                 "PID start", "PID end", "desired heading (every 20 s)"):  # fmt: skip
+        assert want in labels, (want, labels)
+    assert any("wall margin" in lab for lab in labels) and len(labels) == len(set(labels))
     fig, ax = figures.fig6_angle_error(experiment)
     labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert "PID, raw" in labels and any("mean over each" in lab for lab in labels)
-    raw = next(line for line in ax.lines if line.get_label() == "PID, raw")
-    assert raw.get_alpha() < 0.5 and raw.get_linewidth() < 1.0
+    assert "PID, range within each beat" in labels and "PID, mean over each 1 s beat" in labels
+    bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
+    assert len(bands) == 2 and all(b.get_alpha() < 0.5 for b in bands)  # light bands under the lines
+    assert "band: its range within the beat" in ax.get_title()
     fig, axes = figures.fig7_scores(experiment)
-    assert "std over time" in fig._suptitle.get_text() and "2 trials" in fig._suptitle.get_text()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert "error bar: std of the error over time, mean over the 2 trials" in labels
+    assert "one trial's score" in labels and "time mean" in axes[0].get_ylabel()
     fig, ax = figures.fig8_effort(experiment)
-    assert "(rad s)" in ax.get_ylabel() and "mean ± std over 2 trials" in ax.get_title()
-    assert math.isclose(ax.patches[0].get_height(), experiment.summary()["backstepping"]["effort"])
+    s = experiment.summary()
+    assert "(rad s)" in ax.get_ylabel() and "2 trials per controller" in ax.get_title()
+    texts = [t.get_text() for t in ax.texts]
+    assert any(t.startswith(f"{s['backstepping']['effort']:.1f} ± ") and t.endswith(" rad s") for t in texts)
+    lo, hi = sorted(s[n]["effort"] for n in ("backstepping", "pid"))
+    assert lo - 0.5 * (hi - lo) < ax.get_ylim()[0] < lo  # the axis spans the data, not from zero
+    assert not ax.patches  # dots and markers, no bars
     plt.close("all")
 
 

@@ -4,7 +4,9 @@ Outer loop (green dashed): tracking error (14), backstepping nominal inputs (36)
 system (23) fed by the input mismatch ``u - v``. Inner loop (red dash-dotted): the fin-parameter
 optimisation (39) and the scaled averaged fin forces (11)-(13), (19)-(21) giving the realised
 inputs ``u``. The robot's pose is measured by the camera and its velocities estimated by the
-observer; both feed the outer loop.
+observer. The feedback is sampled once per fin beat: at each beat start the controllers get the
+observer's estimates averaged over the last beat (the state of the averaged model (10); the
+default loop, docs/design.md, decision 7), and the command they return drives the next beat.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from matplotlib.patches import FancyBboxPatch, Rectangle
 
 from fishlab.viz.style import COLORS, new_figure
 
-__all__ = ["BLOCKS", "draw_dual_loop", "plot_errors", "plot_inputs", "plot_attainable"]
+__all__ = ["ADDED_BLOCKS", "BLOCKS", "draw_dual_loop", "plot_errors", "plot_inputs", "plot_attainable"]
 
 _ERROR_LABELS = ("$X_e$ (m)", "$Y_e$ (m)", "$\\psi_e$ (deg)")
 _INPUT_LABELS = ("$u_1$ (m/s$^2$)", "$u_2$ (m/s$^2$)", "$u_3$ (rad/s$^2$)")
@@ -30,7 +32,11 @@ BLOCKS: dict[str, tuple[float, float, float, float, str]] = {
     "forces": (8.3, 2.9, 1.9, 0.9, "Averaged fin forces\n(11)-(13), (19)-(21)\n$u = (u_1, u_2, u_3)$"),
     "fish": (11.3, 4.6, 1.6, 0.9, "Robotic fish\n(7) / plant"),
     "sensing": (11.3, 1.2, 1.6, 0.9, "Camera +\nhigh-gain observer"),
+    "beat_average": (7.75, 1.2, 3.3, 0.9, "Beat average, once per fin beat:\nthe estimates averaged over\n"
+                     "the last beat, at each beat start"),
 }
+#: The blocks of this reproduction's loop that the paper's Fig. 2 does not draw (highlighted).
+ADDED_BLOCKS = ("beat_average",)
 
 
 def _edge(name: str, side: str, offset: float = 0.0) -> tuple[float, float]:
@@ -69,8 +75,11 @@ def draw_dual_loop(ax=None):
         fig, ax = new_figure("double")
     else:
         fig = ax.figure
-    for x, y, w, h, label in BLOCKS.values():
-        box = FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04", fc="white", ec="0.2")
+    for name, (x, y, w, h, label) in BLOCKS.items():
+        added = name in ADDED_BLOCKS
+        box = FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0.04",
+                             fc="#fff2cc" if added else "white", ec=COLORS["averaged"] if added else "0.2",
+                             lw=1.6 if added else 1.0)  # fmt: skip
         ax.add_patch(box)
         ax.text(x, y, label, ha="center", va="center", fontsize=7.5)
     # loop enclosures (as in the paper: green dashed outer, red dash-dotted inner)
@@ -90,14 +99,21 @@ def draw_dual_loop(ax=None):
     # u - v into the auxiliary system: u from the forces block, v tapped from the v arrow
     _path(ax, [_edge("forces", "left", 0.15), _edge("auxiliary", "right", 0.15)], "$u$", (6.6, 3.08))
     _path(ax, [(6.85, 4.6), (6.85, 2.6), _edge("auxiliary", "right", -0.3)], "$v$", (7.0, 3.6))
-    # feedback: pose and velocities from the sensing block to the error and the backstepping law
-    _arrow(ax, _edge("fish", "bottom"), _edge("sensing", "top"), "$X, Y, \\psi$", label_at=(11.85, 2.7))
-    _path(ax, [_edge("sensing", "left"), (3.0, 1.2), _edge("error", "bottom")],
-          "$(X, Y, \\psi)$, $(v_{cx}, v_{cy}, \\omega_z)$", (6.5, 1.25))  # fmt: skip
+    # feedback: the observer's estimates at the camera's rate, averaged over each beat and sampled at
+    # the beat starts, to the error and the backstepping law
+    _arrow(ax, _edge("fish", "bottom"), _edge("sensing", "top"), "$X, Y, \\psi$\n(camera)",
+           label_at=(11.85, 2.7))  # fmt: skip
+    _arrow(ax, _edge("sensing", "left"), _edge("beat_average", "right"), "every\nframe",
+           label_at=(9.97, 1.3))  # fmt: skip
+    _path(ax, [_edge("beat_average", "left"), (3.0, 1.2), _edge("error", "bottom")])
+    ax.text(4.55, 1.08, "beat means of $(X, Y, \\psi)$,\n$(v_{cx}, v_{cy}, \\omega_z)$; $t_s = T_p$",
+            ha="center", va="top", fontsize=8)  # fmt: skip
     _path(ax, [(4.0, 1.2), (4.0, 4.35), _edge("backstepping", "left", -0.25)])
     ax.plot([4.0], [1.2], "o", ms=3, color="0.15")
+    ax.text(0.1, 0.3, "Highlighted: not in the paper's Fig. 2; this reproduction's default loop "
+            "(docs/design.md, decision 7)", fontsize=7.5, color=COLORS["averaged"], va="center")  # fmt: skip
     ax.set_xlim(0.0, 12.3)
-    ax.set_ylim(0.5, 5.8)
+    ax.set_ylim(0.15, 5.8)
     ax.set_aspect("equal")
     ax.axis("off")
     return fig, ax

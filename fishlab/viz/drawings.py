@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from matplotlib.patches import Rectangle
 
 from fishlab.fins import averaged_fin_forces, fin_angle, fin_rate, side_sign
 from fishlab.params import FinBeat, RobotParams
@@ -18,6 +19,7 @@ from fishlab.viz.style import COLORS, new_figure
 __all__ = [
     "body_outline",
     "draw_robot_geometry",
+    "draw_fin_side_view",
     "draw_fin_forces",
     "figure1",
     "plot_beat_and_forces",
@@ -144,6 +146,38 @@ def draw_robot_geometry(robot: RobotParams, gamma_R: float, gamma_L: float, ax=N
     return ax
 
 
+def draw_fin_side_view(robot: RobotParams, ax=None):
+    """Fig. 1(b): the right fin seen from the side, a rigid rectangle of span ``S_p`` and height
+    (chord) ``D_p`` rotating about the vertical axis through its pivot ``A_0R``, with a span
+    element ``dr`` at ``r`` and the fin's centre of mass at ``S_p / 2`` (the point whose
+    acceleration gives its inertial reaction, ``m_p``). In cm. Returns the axes."""
+    if ax is None:
+        _, ax = new_figure("single")
+    S, D = robot.fin_span * _CM, robot.fin_chord * _CM
+    ax.add_patch(Rectangle((0.0, -D / 2), S, D, fc=_FIN["right"], ec="k", lw=1.0, alpha=0.35))
+    r, dr = 0.62 * S, 0.08 * S
+    ax.add_patch(Rectangle((r, -D / 2), dr, D, fc=_FIN["right"], ec="k", lw=0.6, alpha=0.8))
+    ax.text(r + dr / 2, D / 2 + 0.15 * D, "span element\n$dr$ at $r$", ha="center", va="bottom", fontsize=8)
+    ax.plot([0.0, 0.0], [-0.85 * D, 0.85 * D], color="k", lw=0.9, ls="-.")
+    ax.text(-0.04 * S, 0.0, r"rotation axis $\hat z$ through $A_{0R}$", ha="right", va="center", fontsize=8,
+            rotation=90)  # fmt: skip
+    ax.plot(0.0, 0.0, "ko", ms=4)
+    ax.plot(S / 2, 0.0, "k+", ms=9, mew=1.4)
+    ax.text(S / 2, -0.12 * D, "$m_p$ at $S_p/2$", ha="center", va="top", fontsize=8)
+    ax.annotate("", xy=(S, -0.72 * D), xytext=(0.0, -0.72 * D), arrowprops={"arrowstyle": "<->", "lw": 0.8})
+    ax.text(S / 2, -0.76 * D, f"$S_p$ = {S:.1f} cm", ha="center", va="top", fontsize=8)
+    ax.annotate("", xy=(S + 0.12 * S, D / 2), xytext=(S + 0.12 * S, -D / 2),
+                arrowprops={"arrowstyle": "<->", "lw": 0.8})  # fmt: skip
+    ax.text(S + 0.16 * S, 0.0, f"$D_p$\n= {D:.1f} cm", ha="left", va="center", fontsize=8)
+    ax.set_xlim(-0.3 * S, 1.5 * S)
+    ax.set_ylim(-1.15 * D, 1.25 * D)
+    ax.set_aspect("equal")
+    ax.set_xlabel("r along the span (cm)")
+    ax.set_ylabel("z (cm)")
+    ax.set_title("(b) right fin, side view")
+    return ax
+
+
 def draw_fin_forces(robot: RobotParams, gamma: float, ax=None, side: str = "right"):
     """Fig. 1(c): one fin at angle ``gamma`` (rad) in its power stroke (``gdot > 0``).
 
@@ -190,10 +224,13 @@ def draw_fin_forces(robot: RobotParams, gamma: float, ax=None, side: str = "righ
 
 
 def figure1(robot: RobotParams, gamma_R: float, gamma_L: float, gamma_fin: float):
-    """Fig. 1(a) and (c) side by side (double-column size). Returns ``(fig, (ax_a, ax_c))``."""
-    fig, axes = new_figure("double", 1, 2)
+    """Fig. 1 (a), (b) and (c) side by side (double-column size), as in the paper: the top view
+    (:func:`draw_robot_geometry`), the fin's side view (:func:`draw_fin_side_view`) and one fin's
+    forces (:func:`draw_fin_forces`). Returns ``(fig, (ax_a, ax_b, ax_c))``."""
+    fig, axes = new_figure("double", 1, 3, gridspec_kw={"width_ratios": [1.45, 1.0, 0.95]})
     draw_robot_geometry(robot, gamma_R, gamma_L, ax=axes[0])
-    draw_fin_forces(robot, gamma_fin, ax=axes[1])
+    draw_fin_side_view(robot, ax=axes[1])
+    draw_fin_forces(robot, gamma_fin, ax=axes[2])
     return fig, axes
 
 

@@ -1,14 +1,17 @@
 """Figures 4-8 of section IV-B from simulated trials (:mod:`fishlab.sim`), in the paper's layout.
 
 * Fig. 4: one trial per controller in the tank, reference and achieved paths, desired and actual
-  orientation arrows, start markers (:func:`fig4_trajectories`).
+  orientation arrows, start and end markers, one legend for both panels outside the tank
+  (:func:`fig4_trajectories`).
 * Fig. 5 / Fig. 6: position / angle error averaged across trials over time
   (:func:`plot_mean_error`); backstepping solid blue with diamonds, PID dotted red. Fig. 6
-  draws the average over each fin beat over the raw curve (thin, transparent): within a beat
-  the heading wags and the raw curve hides the trend.
-* Fig. 7: error scores, i.e. the time mean of each trial's error, averaged over the trials;
-  error bars: the standard deviation over time, averaged over the trials (:func:`fig7_scores`).
-* Fig. 8: control effort in rad s, mean over trials with their standard deviation
+  draws the mean over each fin beat as a line over a light band, the range of the curve within
+  that beat: within a beat the heading wags, and the raw curve hides the trend.
+* Fig. 7: error scores, i.e. the time mean of each trial's error, averaged over the trials (bars),
+  each trial's score (dots); error bars: the standard deviation over time, averaged over the
+  trials (:func:`fig7_scores`).
+* Fig. 8: control effort in rad s, each trial (dots) and the mean +- std over the trials with the
+  values printed; the axis does not start at zero, so that a difference of a few per cent shows
   (:func:`fig8_effort`).
 
 Every axis carries its unit, every panel says what its bars and bands are.
@@ -19,6 +22,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from matplotlib.container import ErrorbarContainer
 from matplotlib.patches import Rectangle
 
 from fishlab.experiment.simulation import Experiment, Trial
@@ -29,6 +33,7 @@ __all__ = [
     "LABELS",
     "draw_tank",
     "plot_tank_trial",
+    "tank_legend",
     "fig4_trajectories",
     "plot_mean_error",
     "fig5_position_error",
@@ -37,6 +42,7 @@ __all__ = [
     "fig8_effort",
     "robustness_figure",
     "beat_average",
+    "beat_statistics",
     "case_label",
 ]
 
@@ -53,7 +59,7 @@ def draw_tank(ax, config: ExperimentConfig | None = None) -> None:
     """The 2.3 m x 1.2 m enclosed area (yellow lines in Fig. 3) and its margin (dotted)."""
     cfg = ExperimentConfig.default() if config is None else config
     ax.add_patch(Rectangle((0, 0), cfg.tank_length, cfg.tank_width, fill=False, ec=COLORS["tank"], lw=2,
-                           label=f"tank {cfg.tank_length:g} m x {cfg.tank_width:g} m"))  # fmt: skip
+                           label=f"tank wall ({cfg.tank_length:g} m x {cfg.tank_width:g} m)"))  # fmt: skip
     m = cfg.tank_margin
     ax.add_patch(Rectangle((m, m), cfg.tank_length - 2 * m, cfg.tank_width - 2 * m, fill=False,
                            ec=COLORS["tank"], lw=0.8, ls=":",
@@ -64,41 +70,61 @@ def draw_tank(ax, config: ExperimentConfig | None = None) -> None:
 
 
 def plot_tank_trial(ax, trial: Trial, arrow_every: float = 20.0, arrow_length: float = 0.08,
-                    config: ExperimentConfig | None = None) -> None:  # fmt: skip
-    """Fig. 4 panel: tank, reference (green, circle at its start), the trial's path (diamond at
-    its start), and every ``arrow_every`` s the desired heading at the reference point (black)
-    and the actual heading at the robot (the controller's colour)."""
+                    config: ExperimentConfig | None = None,
+                    controller: str | None = None) -> None:  # fmt: skip
+    """Fig. 4 panel: tank, reference (green, open circle at its start), the trial's path (diamond at
+    its start, cross at its end), and every ``arrow_every`` s the desired heading at the reference
+    point (black) and the actual heading at the robot (the controller's colour). Every artist has
+    a legend label (:func:`tank_legend` collects them). ``controller``: the controller's name for
+    colour and labels (default: the trial's)."""
     draw_tank(ax, config)
     ref = trial.reference_pose
-    role = _role(trial.controller)
-    plot_reference(ax, ref[:, 0], ref[:, 1])
-    plot_trial(ax, trial.state[:, 0], trial.state[:, 1], role=role, label=LABELS.get(trial.controller))
+    controller = trial.controller if controller is None else controller
+    role = _role(controller)
+    name = LABELS.get(controller, controller)
+    plot_reference(ax, ref[:, 0], ref[:, 1], label="reference path", start_label="reference start")
+    plot_trial(ax, trial.state[:, 0], trial.state[:, 1], role=role, label=f"{name} path",
+               start_label=f"{name} start", end_label=f"{name} end")  # fmt: skip
     idx = np.searchsorted(trial.t, np.arange(0.0, trial.duration + 1e-9, arrow_every))
     idx = idx[idx < len(trial.t)]
     L = arrow_length
     ax.quiver(ref[idx, 0], ref[idx, 1], L * np.cos(ref[idx, 2]), L * np.sin(ref[idx, 2]), angles="xy",
-              scale_units="xy", scale=1, color="black", width=0.004, label="desired heading")  # fmt: skip
+              scale_units="xy", scale=1, color="black", width=0.004,
+              label=f"desired heading (every {arrow_every:g} s)")  # fmt: skip
     psi = trial.state[idx, 2]
     ax.quiver(trial.state[idx, 0], trial.state[idx, 1], L * np.cos(psi), L * np.sin(psi), angles="xy",
               scale_units="xy", scale=1, color=COLORS[role], width=0.004, alpha=0.8,
-              label="actual heading")  # fmt: skip
+              label=f"{name} heading")  # fmt: skip
     X, Y = trial.state[:, 0], trial.state[:, 1]
     cfg = ExperimentConfig.default() if config is None else config
-    pad = 0.05  # show the whole path even where it leaves the tank (the simulation has no walls)
+    pad = 0.05  # show the whole path even where it leaves the tank (a loop without walls)
     ax.set_xlim(min(-pad, X.min() - pad), max(cfg.tank_length + pad, X.max() + pad))
     ax.set_ylim(min(-pad, Y.min() - pad), max(cfg.tank_width + pad, Y.max() + pad))
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
 
 
+def tank_legend(fig, axes, ncols: int = 4):
+    """One legend for tank panels (:func:`plot_tank_trial`), below them, outside the tank: every
+    label of every panel once, in the order met. Returns the legend."""
+    handles, labels = [], []
+    for ax in np.ravel(axes):
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    return fig.legend(handles, labels, loc="outside lower center", ncols=ncols, fontsize=7)
+
+
 def fig4_trajectories(trials: dict[str, Trial], **kwargs):
-    """Fig. 4: one panel per controller, ``{name: Trial}``, (a), (b), ... Returns ``(fig, axes)``."""
+    """Fig. 4: one panel per controller, ``{name: Trial}``, (a), (b), ..., with one legend below
+    the panels. Returns ``(fig, axes)``."""
     if not trials:
         raise ValueError("fig4_trajectories: no trial given")
     fig, axes = new_figure("double", 1, len(trials))
     axes = np.atleast_1d(axes)
     for k, (ax, (name, trial)) in enumerate(zip(axes, trials.items(), strict=True)):
-        plot_tank_trial(ax, trial, **kwargs)
+        plot_tank_trial(ax, trial, controller=name, **kwargs)
         ax.set_title(f"({chr(97 + k)}) {LABELS.get(name, name)}, trial seed {trial.seed}")
     # the same extents in every panel, so the paths compare at a glance
     x0, x1 = min(ax.get_xlim()[0] for ax in axes), max(ax.get_xlim()[1] for ax in axes)
@@ -106,8 +132,7 @@ def fig4_trajectories(trials: dict[str, Trial], **kwargs):
     for ax in axes:
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
-    for ax in axes:
-        ax.legend(loc="upper left", fontsize=6)
+    tank_legend(fig, axes)
     return fig, axes
 
 
@@ -115,22 +140,33 @@ def beat_average(t, y, period: float):
     """``y`` averaged over consecutive fin beats of ``period`` s: ``(beat centres (s), means)``.
 
     Only complete beats are averaged (on the uniform grid ``t``)."""
+    centres, means, _, _ = beat_statistics(t, y, period)
+    return centres, means
+
+
+def beat_statistics(t, y, period: float):
+    """``y`` over consecutive fin beats of ``period`` s: ``(beat centres (s), means, minima,
+    maxima)``, one value per complete beat (on the uniform grid ``t``)."""
     t, y = np.asarray(t, float), np.asarray(y, float)
     edges = np.arange(t[0], t[-1] + 1e-9, period)
     if len(edges) < 2:
-        return t[:0], y[:0]
+        return t[:0], y[:0], y[:0], y[:0]
     idx = np.searchsorted(t, edges)
-    means = np.array([y[a:b].mean() for a, b in itertools.pairwise(idx) if b > a])
+    spans = [(a, b) for a, b in itertools.pairwise(idx) if b > a]
+    means = np.array([y[a:b].mean() for a, b in spans])
+    lows = np.array([y[a:b].min() for a, b in spans])
+    highs = np.array([y[a:b].max() for a, b in spans])
     centres = (edges[:-1] + period / 2)[: len(means)]
-    return centres, means
+    return centres, means, lows, highs
 
 
 def plot_mean_error(ax, experiment: Experiment, kind: str = "position",
                     beat_mean: bool | None = None) -> None:  # fmt: skip
     """Figs. 5 / 6: each controller's error averaged across its trials over time (m or deg).
 
-    ``beat_mean`` (default: for the orientation error) draws the average over each fin beat
-    (``T_p`` of the trials' robot, 1 s) over the raw across-trial mean (thin, transparent)."""
+    ``beat_mean`` (default: for the orientation error) draws, per fin beat (``T_p`` of the trials'
+    robot, 1 s), the mean of that curve as a line over a light band spanning its minimum to its
+    maximum within the beat (the within-beat wag); the legend says so."""
     beat_mean = kind == "orientation" if beat_mean is None else beat_mean
     for name in experiment.controllers:
         t, e = experiment.mean_curve(name, kind)
@@ -138,10 +174,11 @@ def plot_mean_error(ax, experiment: Experiment, kind: str = "position",
         style = _STYLE.get(name, {"ls": "--", "marker": None})
         color, label = COLORS[_role(name)], LABELS.get(name, name)
         if beat_mean:
-            period = float(np.median(experiment.trials[name][0].beat_period)) if len(
-                experiment.trials[name][0].beat_period) else 1.0  # fmt: skip
-            ax.plot(t, y, color=color, lw=0.6, alpha=0.3, label=f"{label}, raw")
-            tb, yb = beat_average(t, y, period)
+            periods = experiment.trials[name][0].beat_period
+            period = float(np.median(periods)) if len(periods) else 1.0
+            tb, yb, lo, hi = beat_statistics(t, y, period)
+            ax.fill_between(tb, lo, hi, color=color, alpha=0.2, lw=0,
+                            label=f"{label}, range within each beat")  # fmt: skip
             ax.plot(tb, yb, color=color, ls=style["ls"], marker=style["marker"], ms=4,
                     markevery=max(1, len(tb) // 16),
                     label=f"{label}, mean over each {period:g} s beat")  # fmt: skip
@@ -167,7 +204,8 @@ def fig6_angle_error(experiment: Experiment):
     """Fig. 6: averaged angle error. Returns ``(fig, ax)``."""
     fig, ax = new_figure("single")
     plot_mean_error(ax, experiment, "orientation")
-    ax.set_title(f"angle error, mean over {_n_trials(experiment)} trials")
+    ax.set_title(f"angle error, mean over {_n_trials(experiment)} trials;\nline: mean over each fin beat, "
+                 "band: its range within the beat", fontsize=9)  # fmt: skip
     return fig, ax
 
 
@@ -175,45 +213,75 @@ def _n_trials(experiment: Experiment) -> int:
     return min(len(v) for v in experiment.trials.values())
 
 
-def _bars(ax, names, values, errors, ylabel):
+def _scores(ax, experiment: Experiment, key: str, std_key: str, ylabel: str) -> None:
+    """Fig. 7 panel: per controller the mean over the trials of the time-averaged error (bar), its
+    standard deviation over time averaged over the trials (error bar) and each trial's score (dots)."""
+    names = experiment.controllers
+    s = experiment.summary()
     x = np.arange(len(names))
-    colors = [COLORS[_role(n)] for n in names]
-    ax.bar(x, values, yerr=errors, color=colors, capsize=6, alpha=0.85)
+    for i, name in enumerate(names):
+        color = COLORS[_role(name)]
+        ax.bar(i, s[name][key], yerr=s[name][std_key], color=color, capsize=6, alpha=0.85,
+               label="score: mean over the trials" if i == 0 else None)  # fmt: skip
+        per_trial = [tr.metrics()[key] for tr in experiment.trials[name]]
+        jitter = np.linspace(-0.12, 0.12, len(per_trial)) if len(per_trial) > 1 else np.zeros(1)
+        ax.plot(i + jitter, per_trial, "o", ms=3.5, mfc="white", mec="k", mew=0.8, zorder=3,
+                label="one trial's score" if i == 0 else None)  # fmt: skip
     ax.set_xticks(x, [LABELS.get(n, n) for n in names])
     ax.set_ylabel(ylabel)
     ax.grid(axis="x", visible=False)
 
 
 def fig7_scores(experiment: Experiment):
-    """Fig. 7: (a) position and (b) angle error scores. A bar is the time mean of a trial's error,
-    averaged over the trials; its error bar is the standard deviation of the error over time,
-    averaged over the trials (how much the error varies along a trial, as in the paper's Fig. 7).
-    Returns ``(fig, axes)``."""
-    s = experiment.summary()
-    names = experiment.controllers
+    """Fig. 7: (a) position and (b) angle error scores. A trial's score is the time mean of its
+    error; a bar is the mean of the scores over the trials, the dots are the trials' own scores,
+    and an error bar is the standard deviation of the error over time, averaged over the trials
+    (how much the error varies along a trial, as in the paper's Fig. 7). Returns ``(fig, axes)``."""
     n_trials = _n_trials(experiment)
     fig, axes = new_figure("double", 1, 2)
-    _bars(axes[0], names, [s[n]["position_error_m"] for n in names],
-          [s[n]["position_error_std_m"] for n in names], "position error score (m)")  # fmt: skip
-    _bars(axes[1], names, [s[n]["orientation_error_deg"] for n in names],
-          [s[n]["orientation_error_std_deg"] for n in names], "angle error score (deg)")  # fmt: skip
+    _scores(axes[0], experiment, "position_error_m", "position_error_std_m",
+            "position error score (m)\n= time mean of the position error")  # fmt: skip
+    _scores(axes[1], experiment, "orientation_error_deg", "orientation_error_std_deg",
+            "angle error score (deg)\n= time mean of the angle error")  # fmt: skip
     axes[0].set_title("(a) position error score")
     axes[1].set_title("(b) angle error score")
-    fig.suptitle(f"bars: time mean of the error, mean over {n_trials} trials; error bars: std over "
-                 f"time (mean over {n_trials} trials)", fontsize=8)  # fmt: skip
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles.append(next(c for c in axes[0].containers if isinstance(c, ErrorbarContainer)))
+    labels.append(f"error bar: std of the error over time, mean over the {n_trials} trials")
+    fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=7)
+    fig.suptitle(f"Error scores over {n_trials} trials per controller", fontsize=9)
     return fig, axes
 
 
 def fig8_effort(experiment: Experiment):
-    """Fig. 8: control effort ``int (gamma_AR + gamma_AL) dt`` in rad s, mean over the trials with
-    their standard deviation as error bars. Returns ``(fig, ax)``."""
+    """Fig. 8: control effort ``int (gamma_AR + gamma_AL) dt`` in rad s: each trial (dots), the mean
+    over the trials with their standard deviation (marker and error bar), and the values printed.
+    The axis spans the data, not zero: the controllers' efforts can differ by a few per cent.
+    Returns ``(fig, ax)``."""
     s = experiment.summary()
     names = experiment.controllers
-    per_trial = {n: [tr.effort() for tr in experiment.trials[n]] for n in names}
     fig, ax = new_figure("single")
-    _bars(ax, names, [s[n]["effort"] for n in names], [float(np.std(per_trial[n])) for n in names],
-          r"control effort $\int(\gamma_{AR}+\gamma_{AL})\,dt$ (rad s)")  # fmt: skip
-    ax.set_title(f"control effort: mean ± std over {_n_trials(experiment)} trials", fontsize=9)
+    for i, name in enumerate(names):
+        color = COLORS[_role(name)]
+        per_trial = np.array([tr.effort() for tr in experiment.trials[name]])
+        std = float(np.std(per_trial, ddof=1)) if len(per_trial) > 1 else 0.0
+        jitter = np.linspace(-0.1, 0.1, len(per_trial)) if len(per_trial) > 1 else np.zeros(1)
+        ax.plot(i - 0.18 + jitter, per_trial, "o", ms=3.5, mfc="white", mec=color, mew=1.0,
+                label="one trial" if i == 0 else None)  # fmt: skip
+        ax.errorbar(i + 0.12, s[name]["effort"], yerr=std, fmt="D", color=color, ms=7, capsize=5,
+                    label="mean ± std over the trials" if i == 0 else None)  # fmt: skip
+        ax.annotate(f"{s[name]['effort']:.1f} ± {std:.1f} rad s", (i + 0.12, s[name]["effort"]),
+                    xytext=(10, 0), textcoords="offset points", va="center", fontsize=8)  # fmt: skip
+    ax.set_xticks(range(len(names)), [LABELS.get(n, n) for n in names])
+    ax.set_xlim(-0.6, len(names) - 0.2)
+    lo, hi = ax.get_ylim()
+    pad = 0.15 * (hi - lo)
+    ax.set_ylim(lo - pad, hi + pad)
+    ax.set_ylabel(r"control effort $\int(\gamma_{AR}+\gamma_{AL})\,dt$ (rad s)")
+    ax.set_title(f"control effort, {_n_trials(experiment)} trials per controller\n(axis not from zero)",
+                 fontsize=9)  # fmt: skip
+    ax.grid(axis="x", visible=False)
+    ax.legend(fontsize=7, loc="best")
     return fig, ax
 
 

@@ -36,8 +36,9 @@ COLORS = {
     "tank": "#c8a800",
 }
 
-#: Pinned figure sizes in inches (single column, double column, tall).
-FIGSIZE = {"single": (4.8, 3.4), "double": (9.6, 3.8), "tall": (7.0, 6.0)}
+#: Pinned figure sizes in inches (single column, double column, a double-column row of three tank
+#: panels with a legend below, tall).
+FIGSIZE = {"single": (4.8, 3.4), "double": (9.6, 3.8), "double_short": (9.6, 3.0), "tall": (7.0, 6.0)}
 
 _STYLE = {
     "figure.figsize": FIGSIZE["single"],
@@ -98,20 +99,28 @@ def new_figure(kind: str = "single", nrows: int = 1, ncols: int = 1, **kwargs):
     return plt.subplots(nrows, ncols, figsize=FIGSIZE[kind], layout="constrained", **kwargs)
 
 
-def plot_reference(ax, X, Y, label: str = "reference", **kwargs):
-    """Reference path (m) in the reference colour, with its start as a circle (Fig. 4)."""
+def plot_reference(ax, X, Y, label: str = "reference", start_label: str | None = None, **kwargs):
+    """Reference path (m) in the reference colour, with its start as an open circle (Fig. 4;
+    ``start_label``: the circle's legend entry, default none)."""
     line = ax.plot(X, Y, color=COLORS["reference"], label=label, **kwargs)[0]
-    ax.plot(X[0], Y[0], "o", color=COLORS["reference"], mfc="none", ms=8)
+    ax.plot(X[0], Y[0], "o", color=COLORS["reference"], mfc="none", ms=8, ls="none",
+            label=start_label or "_nolegend_")  # fmt: skip
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
     ax.set_aspect("equal")
     return line
 
 
-def plot_trial(ax, X, Y, role: str = "backstepping", label: str | None = None, **kwargs):
-    """A trial's path (m) in its role's colour with a diamond at the start (Fig. 4)."""
+def plot_trial(ax, X, Y, role: str = "backstepping", label: str | None = None, start_label: str | None = None,
+               end_label: str | None = None, **kwargs):  # fmt: skip
+    """A trial's path (m) in its role's colour with a diamond at the start and, with
+    ``end_label``, a cross at the end (Fig. 4; the labels are the markers' legend entries)."""
     color = COLORS[role]
     line = ax.plot(X, Y, color=color, label=label or role, **kwargs)[0]
-    ax.plot(np.asarray(X)[0], np.asarray(Y)[0], "D", color=color, ms=6)
+    ax.plot(np.asarray(X)[0], np.asarray(Y)[0], "D", color=color, ms=6, ls="none",
+            label=start_label or "_nolegend_")  # fmt: skip
+    if end_label:
+        ax.plot(np.asarray(X)[-1], np.asarray(Y)[-1], "X", color=color, mec="k", mew=0.5, ms=8, ls="none",
+                label=end_label)  # fmt: skip
     ax.set_aspect("equal")
     return line

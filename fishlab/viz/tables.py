@@ -515,7 +515,7 @@ def readme_references_markdown(rows: Sequence[Mapping], caption: str) -> str:
 #: Short names of the claims (figures and the README), by key of :mod:`fishlab.experiment.claims`.
 CLAIM_SHORT_NAMES = {"position_score": "position", "orientation_score": "orientation",
                      "steady_state": "steady state", "effort": "effort", "solve_time": "solve time",
-                     "heading_steps": "t >= 150 s"}  # fmt: skip
+                     "heading_steps": "t ≥ 150 s"}  # fmt: skip
 
 
 def readme_claims_map_markdown(summary: Sequence[Mapping], caption: str) -> str:

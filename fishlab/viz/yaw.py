@@ -15,17 +15,18 @@ __all__ = ["plot_comparison_trials", "plot_within_beat_yaw", "plot_yaw_ratio_swe
 
 def plot_comparison_trials(trials: dict[str, Trial]):
     """One tank panel per ``{title: Trial}`` (:func:`fishlab.viz.figures.plot_tank_trial`)."""
-    from fishlab.viz.figures import plot_tank_trial
+    from fishlab.viz.figures import plot_tank_trial, tank_legend
     from fishlab.viz.style import new_figure
 
     if not trials:
         raise ValueError("plot_comparison_trials: no trial given")
-    fig, axes = new_figure("double", 1, len(trials))
+    # three tank panels (2.3 m x 1.2 m each) fill a shorter figure: no empty band above them
+    fig, axes = new_figure("double_short" if len(trials) > 2 else "double", 1, len(trials))
     axes = np.atleast_1d(axes)
     for k, (ax, (title, trial)) in enumerate(zip(axes, trials.items(), strict=True)):
         plot_tank_trial(ax, trial)
         ax.set_title(f"({chr(97 + k)}) {title}")
-    axes[0].legend(loc="upper left", fontsize=7)
+    tank_legend(fig, axes, ncols=5)
     return fig, axes
 
 
@@ -47,20 +48,32 @@ def plot_within_beat_yaw(beats: dict[str, BeatYaw], averaged_omega: float):
     ax.axhline(averaged_omega, color=COLORS["reference"], ls=":",
                label=f"averaged model, K = 1 ({averaged_omega:+.3f} rad/s)")  # fmt: skip
     ax.set(xlabel="time into the beat (s)", ylabel=r"$\omega_z$ (rad/s)")
-    ax.legend(fontsize=7)
+    ax.set_ylim(top=max(1.1, ax.get_ylim()[1]))
+    ax.legend(fontsize=7, loc="lower right")
     return fig
 
 
 def plot_yaw_ratio_sweep(sweep: YawSweep, marked: float | None = None, marked_label: str = ""):
-    """Plant over averaged-model mean yaw rate against ``J3`` / ``J3`` (Table I), with an
-    optional vertical line at the multiplier ``marked``."""
+    """Plant over averaged-model mean yaw rate against ``J3`` / ``J3`` (Table I) on a log axis
+    labelled at the whole-number multipliers swept (all of them if none is whole), with the ratio 1
+    (the averaged model) and an optional vertical line at the multiplier ``marked``; every line is
+    in the legend."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
+
     from fishlab.viz.style import COLORS, new_figure
 
     fig, ax = new_figure("single")
     ax.semilogx(sweep.multipliers, sweep.ratio, "o-", color=COLORS["plant"], label="plant / averaged (K = 1)")
     if marked is not None:
         ax.axvline(marked, color=COLORS["identified"], ls=":", label=marked_label)
-    ax.axhline(1.0, color=COLORS["averaged"], ls="--", lw=1)
-    ax.set(xlabel=r"$J_3$ / $J_3$(Table I)", ylabel=r"mean $\omega_z$: plant / averaged model")
-    ax.legend()
+    ax.axhline(1.0, color=COLORS["averaged"], ls="--", lw=1, label="1: the averaged model's turn rate")
+    swept = [float(m) for m in sweep.multipliers]
+    ticks = [m for m in swept if m.is_integer()] or swept
+    ax.xaxis.set_major_locator(FixedLocator(ticks))
+    ax.set_xticklabels([f"{m:.3g}" for m in ticks])
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set(xlabel=r"$J_3$ / $J_3$(Table I) (log scale)", ylabel=r"mean $\omega_z$: plant / averaged model")
+    ax.set_ylim(top=max(1.1, ax.get_ylim()[1]))
+    ax.legend(fontsize=7, loc="lower right")
     return fig
