@@ -137,7 +137,7 @@ def _readme(args) -> int:
 
     results = Path(args.results) if args.results else results_root()
     try:
-        written = pub.publish(results, allow_fast=args.allow_fast)
+        written = pub.publish(results, draft=args.draft)
     except (pub.PublishRefusedError, ValueError) as exc:
         print(f"fishlab readme: {exc}", file=sys.stderr)
         return 2
@@ -499,9 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("readme", "update README.md's results blocks, docs/figures/ and docs/results/manifest.json "
                 "from a finished `fishlab reproduce` run (reproduce does this itself after a full run)")
     p.add_argument("--results", default=None, help="the run's folder (default: <repository>/results)")
-    p.add_argument("--allow-fast", action="store_true",
-                   help="accept a FISHLAB_FAST run (for developing; the record says so and the tests fail "
-                        "until a full run)")  # fmt: skip
+    p.add_argument("--draft", action="store_true",
+                   help="accept a FISHLAB_FAST run or one of only some notebooks (for developing; the record "
+                        "says so and the tests fail until a full run)")  # fmt: skip
     p.set_defaults(func=_readme)
 
     p = command("table1", "print Table I and the derived constants")

@@ -113,14 +113,14 @@ def read_run_record(results: Path) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def refusal(results: Path, root: Path | None = None, allow_fast: bool = False) -> str | None:
+def refusal(results: Path, root: Path | None = None, draft: bool = False) -> str | None:
     """Why the run in ``results`` may not be published into the checkout ``root`` (default
     :data:`fishlab.config.CHECKOUT`), or None when it may.
 
     Refused: no checkout; no successful run (no ``run.json``); a run of only some of the checkout's
-    notebooks; a ``FISHLAB_FAST`` run (unless ``allow_fast``, for developing this machinery: the
-    record then says so and the tests fail until a full run); another robot or scaling file; another
-    claims-map grid; code, data or notebooks changed since the run started.
+    notebooks or a ``FISHLAB_FAST`` run (both accepted with ``draft``, for developing this
+    machinery: the record then says so, and the tests fail until a full run); another robot or
+    scaling file; another claims-map grid; code, data or notebooks changed since the run started.
     """
     root = _root(root)
     if root is None:
@@ -129,10 +129,10 @@ def refusal(results: Path, root: Path | None = None, allow_fast: bool = False) -
     if run is None:
         return f"no finished `fishlab reproduce` run in {results} (no {RUN_FILE})"
     every = sorted(p.name for p in (root / "notebooks").glob("[0-9][0-9]_*.ipynb"))
-    if sorted(run["notebooks"]) != every:
+    if sorted(run["notebooks"]) != every and not draft:
         return f"the run executed {len(run['notebooks'])} of the checkout's {len(every)} notebooks"
     settings = run["settings"]
-    if settings["fast"] and not allow_fast:
+    if settings["fast"] and not draft:
         return "a FISHLAB_FAST run (shortened horizons) does not stand for the reproduction"
     if settings["robot"] or settings["scaling"]:
         return (f"the run used another robot or scaling (FISHLAB_ROBOT={settings['robot']}, "
@@ -195,7 +195,7 @@ def _root(root: Path | None) -> Path | None:
     return Path(root).resolve() if root is not None else CHECKOUT
 
 
-def publish(results: Path, root: Path | None = None, allow_fast: bool = False) -> list[Path]:
+def publish(results: Path, root: Path | None = None, draft: bool = False) -> list[Path]:
     """Publish the run in ``results`` into the checkout ``root`` (default
     :data:`fishlab.config.CHECKOUT`): README blocks, figures, record (module docstring).
 
@@ -203,7 +203,7 @@ def publish(results: Path, root: Path | None = None, allow_fast: bool = False) -
     block or a figure is missing from the run. Returns the paths written.
     """
     results = Path(results)
-    reason = refusal(results, root, allow_fast)
+    reason = refusal(results, root, draft)
     if reason is not None:
         raise PublishRefusedError(f"README.md and docs/ not updated: {reason}")
     root = _root(root)
@@ -230,6 +230,7 @@ def publish(results: Path, root: Path | None = None, allow_fast: bool = False) -
     record = {
         "command": "fishlab reproduce",
         "settings": run["settings"],
+        "notebooks": sorted(run["notebooks"]),
         "fingerprint": fingerprint(files),
         "inputs": input_digests(files),
         "blocks": {name: _sha256(content) for name, content in readme_blocks(text).items()},
@@ -302,10 +303,16 @@ def check_inputs(root: Path | None = None) -> list[str]:
 
 
 def check_run(root: Path | None = None) -> list[str]:
-    """Problems of the recorded run's settings (empty: none): a fast-mode run, another robot or
-    scaling, another claims-map grid."""
-    settings = _record(_root(root))["settings"]
+    """Problems of the recorded run (empty: none): a fast-mode run, a run of only some notebooks,
+    another robot or scaling, another claims-map grid."""
+    root = _root(root)
+    record = _record(root)
+    settings = record["settings"]
     problems = []
+    every = sorted(p.name for p in (root / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+    missing = [n for n in every if n not in record["notebooks"]]
+    if missing:
+        problems.append(f"the README's results come from a run without the notebooks {missing}")
     if settings["fast"]:
         problems.append("the README's results come from a FISHLAB_FAST run (shortened horizons)")
     if settings["robot"] or settings["scaling"]:

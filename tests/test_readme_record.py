@@ -210,12 +210,17 @@ def test_publish_refuses_a_run_that_does_not_stand_for_the_reproduction(checkout
     refused("no finished `fishlab reproduce` run")
 
 
-def test_a_fast_run_is_published_only_on_request_and_the_record_says_so(checkout, run, monkeypatch):
+def test_a_draft_is_published_only_on_request_and_the_record_says_so(checkout, run, monkeypatch):
     monkeypatch.setenv("FISHLAB_FAST", "1")
     pub.write_run_record(run, ["01_a.ipynb"], fingerprint(input_files("results", checkout)))
-    pub.publish(run, checkout, allow_fast=True)
+    pub.publish(run, checkout, draft=True)
     [problem] = pub.check_run(checkout)
     assert problem == "the README's results come from a FISHLAB_FAST run (shortened horizons)"
+    (checkout / "notebooks" / "02_b.ipynb").write_text(_notebook(["y = 1"]))
+    pub.write_run_record(run, ["01_a.ipynb"], fingerprint(input_files("results", checkout)))
+    pub.publish(run, checkout, draft=True)
+    missing = "the README's results come from a run without the notebooks ['02_b.ipynb']"
+    assert pub.check_run(checkout)[0] == missing
 
 
 def test_a_missing_block_or_figure_is_an_error(checkout, run):
