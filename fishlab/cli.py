@@ -122,7 +122,8 @@ def _reproduce(args) -> int:
     results = _writable_folder("--results", args.results) if args.results else None
     start = time.perf_counter()
     try:
-        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout)
+        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout,
+                            publish=not args.no_publish)
     except RuntimeError as exc:  # a failing or stalled notebook: the whole message (cell, traceback)
         print(f"fishlab reproduce: {exc}", file=sys.stderr)
         return 2
@@ -494,6 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stall-timeout", type=float, default=None,
                    help="s without output and without kernel CPU use before a notebook counts as "
                         "stalled (default: 600)")  # fmt: skip
+    p.add_argument("--no-publish", action="store_true",
+                   help="leave README.md's results, docs/figures/ and docs/results/manifest.json alone even "
+                        "after a full run on Table I's robot (default: update them then)")  # fmt: skip
     p.set_defaults(func=_reproduce)
 
     p = command("readme", "update README.md's results blocks, docs/figures/ and docs/results/manifest.json "

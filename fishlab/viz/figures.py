@@ -20,6 +20,7 @@ Every axis carries its unit, every panel says what its bars and bands are.
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 from matplotlib.container import ErrorbarContainer
@@ -196,7 +197,7 @@ def fig5_position_error(experiment: Experiment):
     """Fig. 5: averaged position error. Returns ``(fig, ax)``."""
     fig, ax = new_figure("single")
     plot_mean_error(ax, experiment, "position")
-    ax.set_title(f"position error, mean over {_n_trials(experiment)} trials")
+    ax.set_title(f"position error, mean over {_trials(experiment)}")
     return fig, ax
 
 
@@ -204,13 +205,19 @@ def fig6_angle_error(experiment: Experiment):
     """Fig. 6: averaged angle error. Returns ``(fig, ax)``."""
     fig, ax = new_figure("single")
     plot_mean_error(ax, experiment, "orientation")
-    ax.set_title(f"angle error, mean over {_n_trials(experiment)} trials;\nline: mean over each fin beat, "
+    ax.set_title(f"angle error, mean over {_trials(experiment)};\nline: mean over each fin beat, "
                  "band: its range within the beat", fontsize=9)  # fmt: skip
     return fig, ax
 
 
 def _n_trials(experiment: Experiment) -> int:
     return min(len(v) for v in experiment.trials.values())
+
+
+def _trials(experiment: Experiment) -> str:
+    """``"1 trial"`` or ``"<n> trials"`` (the fewest any controller has)."""
+    n = _n_trials(experiment)
+    return "1 trial" if n == 1 else f"{n} trials"
 
 
 def _scores(ax, experiment: Experiment, key: str, std_key: str, ylabel: str) -> None:
@@ -237,7 +244,6 @@ def fig7_scores(experiment: Experiment):
     error; a bar is the mean of the scores over the trials, the dots are the trials' own scores,
     and an error bar is the standard deviation of the error over time, averaged over the trials
     (how much the error varies along a trial, as in the paper's Fig. 7). Returns ``(fig, axes)``."""
-    n_trials = _n_trials(experiment)
     fig, axes = new_figure("double", 1, 2)
     _scores(axes[0], experiment, "position_error_m", "position_error_std_m",
             "position error score (m)\n= time mean of the position error")  # fmt: skip
@@ -247,9 +253,9 @@ def fig7_scores(experiment: Experiment):
     axes[1].set_title("(b) angle error score")
     handles, labels = axes[0].get_legend_handles_labels()
     handles.append(next(c for c in axes[0].containers if isinstance(c, ErrorbarContainer)))
-    labels.append(f"error bar: std of the error over time, mean over the {n_trials} trials")
+    labels.append(f"error bar: std of the error over time, mean over the {_trials(experiment)}")
     fig.legend(handles, labels, loc="outside lower center", ncols=3, fontsize=7)
-    fig.suptitle(f"Error scores over {n_trials} trials per controller", fontsize=9)
+    fig.suptitle(f"Error scores over {_trials(experiment)} per controller", fontsize=9)
     return fig, axes
 
 
@@ -264,13 +270,14 @@ def fig8_effort(experiment: Experiment):
     for i, name in enumerate(names):
         color = COLORS[_role(name)]
         per_trial = np.array([tr.effort() for tr in experiment.trials[name]])
-        std = float(np.std(per_trial, ddof=1)) if len(per_trial) > 1 else 0.0
+        std = float(np.std(per_trial, ddof=1)) if len(per_trial) > 1 else math.nan  # one trial: no spread
         jitter = np.linspace(-0.1, 0.1, len(per_trial)) if len(per_trial) > 1 else np.zeros(1)
         ax.plot(i - 0.18 + jitter, per_trial, "o", ms=3.5, mfc="white", mec=color, mew=1.0,
                 label="one trial" if i == 0 else None)  # fmt: skip
-        ax.errorbar(i + 0.12, s[name]["effort"], yerr=std, fmt="D", color=color, ms=7, capsize=5,
-                    label="mean ± std over the trials" if i == 0 else None)  # fmt: skip
-        ax.annotate(f"{s[name]['effort']:.1f} ± {std:.1f} rad s", (i + 0.12, s[name]["effort"]),
+        ax.errorbar(i + 0.12, s[name]["effort"], yerr=None if math.isnan(std) else std, fmt="D", color=color,
+                    ms=7, capsize=5, label="mean ± std over the trials" if i == 0 else None)  # fmt: skip
+        value = f"{s[name]['effort']:.1f}" + ("" if math.isnan(std) else f" ± {std:.1f}")
+        ax.annotate(f"{value} rad s", (i + 0.12, s[name]["effort"]),
                     xytext=(10, 0), textcoords="offset points", va="center", fontsize=8)  # fmt: skip
     ax.set_xticks(range(len(names)), [LABELS.get(n, n) for n in names])
     ax.set_xlim(-0.6, len(names) - 0.2)
@@ -278,7 +285,7 @@ def fig8_effort(experiment: Experiment):
     pad = 0.15 * (hi - lo)
     ax.set_ylim(lo - pad, hi + pad)
     ax.set_ylabel(r"control effort $\int(\gamma_{AR}+\gamma_{AL})\,dt$ (rad s)")
-    ax.set_title(f"control effort, {_n_trials(experiment)} trials per controller\n(axis not from zero)",
+    ax.set_title(f"control effort, {_trials(experiment)} per controller\n(axis not from zero)",
                  fontsize=9)  # fmt: skip
     ax.grid(axis="x", visible=False)
     ax.legend(fontsize=7, loc="best")
