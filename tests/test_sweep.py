@@ -224,7 +224,9 @@ def test_grid_order_and_axes():
 
 
 def test_example_spec_file_loads():
-    name, specs = load_sweep(sweep_module.DATA_DIR / "sweeps" / "example.toml")
+    from fishlab.config import DATA_DIR
+
+    name, specs = load_sweep(DATA_DIR / "sweeps" / "example.toml")
     assert name == "example" and len(specs) == 16 and {s.scaling for s in specs} == {"unit"}
 
 
