@@ -197,11 +197,21 @@ def _same_point(a, b) -> bool:
 
 
 def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
-               tie_break: bool = True) -> Allocation:  # fmt: skip
+               tie_break: bool = True, trace: dict | None = None) -> Allocation:  # fmt: skip
     """The fast solution of (39) for target ``v`` and weights ``w`` (see the module docstring).
 
     With ``tie_break`` (and a non-empty band in ``settings``) the least-amplitude solution within
     the band of the least cost (decision 8, :mod:`.tiebreak`); otherwise the minimiser itself.
+
+    ``trace``: a dict that, when given, receives the solver's decisions (the same computation,
+    the same result): ``"grid_node"`` ``(i, j, k)`` and ``"grid_cost"`` of the best grid node,
+    ``"profile"`` ``(phi, pa, pb)`` at the zeta nodes ``"z_nodes"``, ``"candidates"`` (rows
+    ``(a, b, zeta, cost)`` of the polished basins, ``a = gamma_AR^2``, ``b = gamma_AL^2``),
+    ``"minimiser"`` ``(a, b, zeta)`` and ``"j_min"`` its cost, ``"grid_won"`` (the grid node
+    replaced the polished minimiser), and with the tie-break ``"band"`` (``J`` of the band's
+    edge), ``"starts"`` (``(origin, point)``, origin ``"minimiser"``, ``"candidate"`` or
+    ``"profile"``), ``"per_start"`` (:func:`.tiebreak.least_amplitude`'s record) and
+    ``"returned"`` ``(a, b, zeta)`` before clipping (``None`` rows for the minimiser itself).
     """
     if ctx.scaling is None:
         key = (settings.fast_n_zeta, settings.fast_n_amplitude)
@@ -220,6 +230,10 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
         p = _repolish(ctx, model, p, settings)
     i, j, k = int(out[3]), int(out[4]), int(out[5])
     grid_cost = float(np.dot(w, (tables.right[i, j] + tables.left[i, k] - v) ** 2))
+    if trace is not None:
+        trace.update(grid_node=(i, j, k), grid_cost=grid_cost, profile=(phi.copy(), pa.copy(), pb.copy()),
+                     z_nodes=tables.z_nodes.copy(), candidates=cands.copy(), minimiser=p.copy(),
+                     grid_won=False, tie_break=bool(tie_break and tiebreak.enabled(settings)))  # fmt: skip
     if not (tie_break and tiebreak.enabled(settings)):
         result = ctx.finish(math.sqrt(max(p[0], 0.0)), math.sqrt(max(p[1], 0.0)), p[2], v, w, "fast", t_start)
         # never worse than the best grid node (evaluated exactly in the tables)
@@ -227,6 +241,11 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
             result = ctx.finish(
                 tables.amp_nodes[j], tables.amp_nodes[k], tables.z_nodes[i], v, w, "fast", t_start
             )
+            if trace is not None:
+                trace["grid_won"] = True
+        if trace is not None:
+            trace.update(j_min=result.cost, returned=np.array([result.gamma_AR**2, result.gamma_AL**2,
+                                                               result.zeta_f]))  # fmt: skip
         return result
     # the tie-break: the least cost in the model when it is exact to rounding (K = 1, the
     # identified K), else with the official functions; the official cost of the returned beats
@@ -238,22 +257,31 @@ def solve_fast(ctx: ProblemContext, v, w, settings: AllocationSettings, t_start,
         j_min = kernels.cost(p, model, work)
     else:
         j_min = tiebreak.true_cost(ctx, p, v, w)
-    if grid_cost < j_min:  # never worse than the best grid node
+    grid_won = grid_cost < j_min
+    if grid_won:  # never worse than the best grid node
         p, j_min = np.array([tables.a_nodes[j], tables.a_nodes[k], tables.z_nodes[i]]), grid_cost
     j_tol = tiebreak.band(j_min, settings)
     # the other basins' minima (polished candidates; with a scaling, defect-corrected) and the
     # profile's runs inside the band
     starts = [p]
+    origins = ["minimiser"]
     for row in cands:
         if row[3] <= j_tol and not any(_same_point(row, q) for q in starts):
             starts.append(row[:3].copy() if tables.exact else defect_correction(ctx, tables, row[:3], v, w,
                                                                                    settings))  # fmt: skip
+            origins.append("candidate")
     # runs of the profile inside the band that hold none of these starts
     for q in tiebreak.profile_starts(phi, pa, pb, tables.z_nodes, j_tol, settings.tie_n_starts,
                                      exclude=[s[2] for s in starts]):  # fmt: skip
         starts.append(q)
-    q = tiebreak.least_amplitude(ctx, tables, starts, v, w, j_tol, settings, model=model)
+        origins.append("profile")
+    per_start = [] if trace is not None else None
+    q = tiebreak.least_amplitude(ctx, tables, starts, v, w, j_tol, settings, model=model, trace=per_start)
     if q is None or not q[0] + q[1] < p[0] + p[1]:
         q = p
+    if trace is not None:
+        trace.update(minimiser=p.copy(), j_min=j_min, grid_won=grid_won, band=j_tol,
+                     starts=[(o, s.copy()) for o, s in zip(origins, starts, strict=True)],
+                     per_start=per_start, returned=q.copy())  # fmt: skip
     return ctx.finish(math.sqrt(max(q[0], 0.0)), math.sqrt(max(q[1], 0.0)), q[2], v, w, "fast", t_start,
                       min_cost=j_min)  # fmt: skip

@@ -72,7 +72,7 @@ def true_cost(ctx: ProblemContext, p, v, w) -> float:
 
 
 def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, settings: AllocationSettings,
-                    model=None) -> np.ndarray | None:  # fmt: skip
+                    model=None, trace: list | None = None) -> np.ndarray | None:  # fmt: skip
     """The point of least ``gamma_AR^2 + gamma_AL^2`` with true cost ``<= j_tol`` reached from ``starts``.
 
     Parameters
@@ -89,6 +89,10 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
         The band, :func:`band` of the least cost.
     model : fishlab.control.allocation.kernels.Model or None
         ``tables.model(v, w)`` if the caller has it.
+    trace : list or None
+        When given, one dict per start is appended (the same computation): ``start``,
+        ``start_cost``, and for a start inside the band the refined ``point`` and its ``cost``
+        (``None`` for a start outside the band).
 
     Returns
     -------
@@ -129,6 +133,8 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
     for start in starts:
         start = np.array(start, dtype=float)
         f_start = cost_of(start)
+        if trace is not None:
+            trace.append({"start": start.copy(), "start_cost": f_start, "point": None, "cost": None})
         if not f_start <= j_tol:
             continue
         if start[0] + start[1] < best_amp:
@@ -147,6 +153,8 @@ def least_amplitude(ctx: ProblemContext, tables, starts, v, w, j_tol: float, set
                 break
             # the model made exact at q (defect shift there): back into the band and refined again
             kernels.kkt_refine(q, lo, hi, shifted_at(q), j_model, settings.tie_max_iter, work)
+        if trace is not None:
+            trace[-1].update(point=q.copy(), cost=cost_of(q))
         if cost_of(q) <= j_tol and q[0] + q[1] < best_amp:
             best, best_amp = q.copy(), q[0] + q[1]
     return best

@@ -1,0 +1,553 @@
+"""How a tiny change of a trial's initial state grows in the closed loop (beyond the paper; notebook 10).
+
+Two trials that differ only by ``delta`` in the initial state (default: 1e-12 m in ``X``; the
+same seed, so the same camera-noise stream) are a :class:`PerturbedPair`. This module finds where
+and how their difference grows:
+
+* **Where it starts:** :func:`command_difference` per control step and :func:`first_divergence`,
+  the first step whose commands ``(gamma_AR, gamma_AL, zeta_f)`` differ by more than a tolerance;
+  :func:`step_differences` follows the difference through one control step (the controller's
+  input, the nominal inputs ``v`` of eq. (36), the command of the allocation (39), the averaged
+  inputs ``u`` of eq. (19)-(21) it realises).
+* **How fast it grows:** :func:`divergence` of the true states over time and
+  :func:`growth_rate`, the least-squares slope of ``ln |dX|`` (a Lyapunov-like exponent, 1/s)
+  over a window between a floor and a ceiling.
+* **What the allocation decides at a step:** :func:`allocation_decision` (the fast solver's grid
+  node, its basins' minima, the tie-break band of decision 8, which start won, whether ``zeta_f``
+  sits at a bound), :func:`decision_changes` between two trials, :func:`near_tie_census` over many
+  targets, and :func:`allocation_path`, the allocation along the straight line between two
+  targets (a continuous change or a jump between optima).
+* **Why the loop amplifies:** :func:`input_jacobian` of eq. (19)-(21) at a command, whose smallest
+  singular direction is the valley of (39) (:mod:`fishlab.control.allocation.tiebreak`), and
+  :func:`beat_response`, how much one beat of the fin-resolved plant and of the averaged model
+  (10) respond to a change of the command along a direction.
+
+SI units, radians; ``zeta_f`` dimensionless. Weighted norms use ``(Q_x, Q_y, Q_w)`` of eq. (39)
+(``data/allocation.toml``): ``|x|_Q = sqrt(sum Q_i x_i^2)``, the square root of a cost (39).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishlab.control.allocation import AllocationSettings
+from fishlab.control.allocation.fast import solve_fast
+from fishlab.control.allocation.problem import problem_context
+from fishlab.experiment.simulation import (
+    DEFAULT_SCALING,
+    Trial,
+    make_controller,
+    resolve_scaling,
+    run_trial,
+)
+from fishlab.model import BeatPair, simulate_averaged, simulate_plant
+from fishlab.params import RobotParams
+from fishlab.settings import experiment_config
+
+__all__ = [
+    "DEFAULT_SHIFT",
+    "PerturbedPair",
+    "perturbed_pair",
+    "command_difference",
+    "first_divergence",
+    "divergence",
+    "growth_window",
+    "growth_rate",
+    "GrowthFit",
+    "weighted_norm",
+    "step_differences",
+    "AllocationDecision",
+    "allocation_decision",
+    "decision_changes",
+    "near_tie_census",
+    "allocation_path",
+    "input_jacobian",
+    "InputJacobian",
+    "beat_response",
+    "variance_share",
+]
+
+#: The default perturbation: the initial ``X`` moved by 1e-12 m.
+DEFAULT_SHIFT = 1e-12
+
+#: Decisions of :class:`AllocationDecision` compared by :func:`decision_changes`.
+DECISIONS = ("grid_node", "zeta_bound", "winner", "basins_in_band")
+
+
+# --- a pair of trials ----------------------------------------------------------------------------
+@dataclass
+class PerturbedPair:
+    """Two trials of one controller and seed whose initial states differ by ``delta``.
+
+    Attributes
+    ----------
+    controller : str
+        ``"backstepping"`` or ``"pid"``.
+    seed : int
+    delta : ndarray (6,)
+        ``perturbed.initial_state - reference.initial_state`` (m, m, rad, m/s, m/s, rad/s).
+    reference, perturbed : Trial
+        The trial from the seed's initial state, and the one from that state plus ``delta``.
+    histories : tuple of dict or None
+        Backstepping only: each trial's :meth:`fishlab.control.Backstepping.history_arrays`
+        (nominal inputs ``v``, realised inputs ``u``, auxiliary states, ...), else None.
+    """
+
+    controller: str
+    seed: int
+    delta: np.ndarray
+    reference: Trial
+    perturbed: Trial
+    histories: tuple[dict, dict] | None = None
+
+    @property
+    def trials(self) -> tuple[Trial, Trial]:
+        """``(reference, perturbed)``."""
+        return self.reference, self.perturbed
+
+
+def _delta(delta) -> np.ndarray:
+    if isinstance(delta, int | float | np.floating) and not isinstance(delta, bool):
+        out = np.zeros(6)
+        out[0] = float(delta)
+    else:
+        out = np.asarray(delta, dtype=float)
+    if out.shape != (6,) or not np.all(np.isfinite(out)):
+        raise ValueError(f"perturbed_pair: delta must be a number (m, added to X) or 6 finite numbers, "
+                         f"got {delta!r}")  # fmt: skip
+    return out
+
+
+def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAULT_SHIFT,
+                   **trial_kwargs) -> PerturbedPair:  # fmt: skip
+    """Run ``controller`` from the seed's initial state and from that state plus ``delta``.
+
+    Parameters
+    ----------
+    controller : {"backstepping", "pid"}
+    seed : int
+        Seeds the initial state (:func:`fishlab.experiment.simulation.initial_state_near`) and the
+        camera noise of both trials.
+    delta : float or array_like (6,)
+        A number is a shift of ``X`` in m (default 1e-12 m); an array is added to the whole
+        initial state.
+    **trial_kwargs
+        Passed to :func:`fishlab.experiment.simulation.run_trial` (``duration``, ``loop``,
+        ``scaling``, ``plant_model``, ...; not ``initial_state``).
+
+    Returns
+    -------
+    PerturbedPair
+        Backstepping runs as a :class:`fishlab.control.Backstepping` instance built exactly as
+        ``run_trial("backstepping", ...)`` builds it (the same trial, bitwise), so that its
+        per-step history is kept.
+    """
+    if controller not in ("backstepping", "pid"):
+        raise ValueError(f"perturbed_pair: controller must be 'backstepping' or 'pid', got {controller!r}")
+    if "initial_state" in trial_kwargs:
+        raise ValueError("perturbed_pair: the initial state comes from the seed; pass delta instead")
+    d = _delta(delta)
+
+    def make():
+        if controller != "backstepping":
+            return controller
+        cfg = trial_kwargs.get("config") or experiment_config()
+        robot = trial_kwargs.get("robot") or RobotParams.paper()
+        scaling = resolve_scaling(trial_kwargs.get("scaling", DEFAULT_SCALING))[0]
+        return make_controller("backstepping", robot, scaling, trial_kwargs.get("solver", "fast"),
+                               trial_kwargs.get("gains"), cfg.control_period)  # fmt: skip
+
+    trials, histories = [], []
+    for shift in (None, d):
+        ctrl = make()
+        x0 = None if shift is None else trials[0].initial_state + shift
+        trials.append(run_trial(ctrl, seed=seed, initial_state=x0, **trial_kwargs))
+        if not isinstance(ctrl, str):
+            histories.append(ctrl.history_arrays())
+    kept = tuple(histories) if histories else None
+    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept)
+
+
+# --- where and how fast the difference grows ------------------------------------------------------
+def command_difference(a: Trial, b: Trial) -> np.ndarray:
+    """Per control step, the largest difference of the commands ``(gamma_AR, gamma_AL, zeta_f)``
+    of two trials (rad or -), shape (m,)."""
+    if a.commands.shape != b.commands.shape or not np.array_equal(a.control_t, b.control_t):
+        raise ValueError("command_difference: the trials must have the same control steps")
+    return np.max(np.abs(a.commands - b.commands), axis=1) if a.commands.size else np.zeros(0)
+
+
+def first_divergence(a: Trial, b: Trial, tol: float = 1e-9) -> int | None:
+    """Index of the first control step whose commands differ by more than ``tol`` (rad or -), or
+    None if no step does."""
+    if not (math.isfinite(tol) and tol >= 0):
+        raise ValueError(f"first_divergence: tol = {tol!r} must be >= 0")
+    idx = np.nonzero(command_difference(a, b) > tol)[0]
+    return int(idx[0]) if idx.size else None
+
+
+def divergence(a: Trial, b: Trial) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, position, heading)``: the distance between the two trials' true positions (m) and the
+    difference of their true headings (rad) at the camera frames ``t`` (s)."""
+    if not np.array_equal(a.t, b.t):
+        raise ValueError("divergence: the trials must have the same frame times")
+    pos = np.hypot(a.state[:, 0] - b.state[:, 0], a.state[:, 1] - b.state[:, 1])
+    return a.t.copy(), pos, np.abs(a.state[:, 2] - b.state[:, 2])
+
+
+@dataclass(frozen=True)
+class GrowthFit:
+    """An exponential fit ``d ~ exp(rate t)`` over ``[t_start, t_end]`` (s).
+
+    ``rate`` in 1/s (NaN when the window has fewer than two points); ``doubling_time``
+    ``ln 2 / rate`` in s (inf for a rate <= 0); ``d_start``, ``d_end`` the divergence at the ends.
+    """
+
+    rate: float
+    t_start: float
+    t_end: float
+    d_start: float
+    d_end: float
+
+    @property
+    def doubling_time(self) -> float:
+        """s; inf when the fit does not grow."""
+        return math.log(2.0) / self.rate if self.rate > 0 else math.inf
+
+
+def growth_window(t, d, floor: float, ceiling: float) -> tuple[int, int]:
+    """``(i0, i1)``: the first index where ``d`` reaches ``floor`` (0 if it never does) and the first
+    after it where ``d`` reaches ``ceiling`` (the last index if it never does)."""
+    t, d = np.asarray(t, dtype=float), np.asarray(d, dtype=float)
+    if t.shape != d.shape or t.ndim != 1 or t.size < 1:
+        raise ValueError("growth_window: t and d must be 1-D arrays of the same length")
+    if not 0 < floor < ceiling:
+        raise ValueError(f"growth_window: need 0 < floor < ceiling, got {floor!r}, {ceiling!r}")
+    above = np.nonzero(d >= floor)[0]
+    i0 = int(above[0]) if above.size else 0
+    top = np.nonzero(d[i0:] >= ceiling)[0]
+    i1 = i0 + int(top[0]) if top.size else t.size - 1
+    return i0, i1
+
+
+def growth_rate(t, d, floor: float, ceiling: float) -> GrowthFit:
+    """Lyapunov-like exponent of a divergence curve: the least-squares slope of ``ln d`` against
+    ``t`` over :func:`growth_window` (1/s). Zero values of ``d`` (bitwise equal states) are left out."""
+    t, d = np.asarray(t, dtype=float), np.asarray(d, dtype=float)
+    i0, i1 = growth_window(t, d, floor, ceiling)
+    tt, dd = t[i0 : i1 + 1], d[i0 : i1 + 1]
+    ok = dd > 0
+    rate = float(np.polyfit(tt[ok], np.log(dd[ok]), 1)[0]) if np.count_nonzero(ok) >= 2 else math.nan
+    return GrowthFit(rate, float(t[i0]), float(t[i1]), float(d[i0]), float(d[i1]))
+
+
+def weighted_norm(x, weights=None) -> np.ndarray:
+    """``sqrt(sum_i Q_i x_i^2)`` over the last axis (the square root of a cost (39)); ``weights``
+    default ``(Q_x, Q_y, Q_w)`` of ``data/allocation.toml``."""
+    w = AllocationSettings.default().weights if weights is None else np.asarray(weights, dtype=float)
+    return np.sqrt(np.sum(w * np.asarray(x, dtype=float) ** 2, axis=-1))
+
+
+def step_differences(pair: PerturbedPair) -> dict[str, np.ndarray]:
+    """The two trials' difference through each control step of a backstepping pair.
+
+    Returns ``{key: array (m,)}``: ``t`` (s); ``position`` |dX, dY| of the controller's input (m)
+    and ``heading`` its |d psi| (rad); ``v`` the nominal inputs' difference ``|dv|_Q`` (eq. 36)
+    and ``u`` the realised inputs' ``|du|_Q`` (eq. 19-21); ``command`` the largest command
+    difference (rad or -); ``allocation_gain`` = ``command / v`` (rad per unit of sqrt(39)): how
+    much the allocation (39) turns a change of its target into a change of the fins.
+    """
+    if pair.histories is None:
+        raise ValueError("step_differences: needs a backstepping pair (the controller's history)")
+    (a, b), (ha, hb) = pair.trials, pair.histories
+    n = ha["v"].shape[0]
+    if hb["v"].shape[0] != n or a.commands.shape[0] < n:
+        raise ValueError("step_differences: the histories do not match the trials")
+    # the history has a row per step the controller ran (from the first pose on)
+    steps = np.searchsorted(a.control_t, ha["t"])
+    xa, xb = a.controller_input[steps], b.controller_input[steps]
+    dv = weighted_norm(ha["v"] - hb["v"])
+    dc = command_difference(a, b)[steps]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gain = np.where(dv > 0, dc / dv, np.nan)
+    return {
+        "t": ha["t"].copy(),
+        "position": np.hypot(xa[:, 0] - xb[:, 0], xa[:, 1] - xb[:, 1]),
+        "heading": np.abs(xa[:, 2] - xb[:, 2]),
+        "v": dv,
+        "u": weighted_norm(ha["u"] - hb["u"]),
+        "command": dc,
+        "allocation_gain": gain,
+    }
+
+
+# --- what the allocation decides --------------------------------------------------------------------
+@dataclass(frozen=True)
+class AllocationDecision:
+    """The fast solver's decisions for one target of (39) (``allocate(..., solver="fast")``).
+
+    Attributes
+    ----------
+    v : ndarray (3,)
+        The target (m/s^2, m/s^2, rad/s^2).
+    command : ndarray (3,)
+        ``(gamma_AR, gamma_AL, zeta_f)`` returned (rad, rad, -), equal to :func:`allocate`'s.
+    cost, j_min, band : float
+        The returned cost (39), the least cost found and the band's edge
+        ``(1 + rel_tol) J_min + abs_tol`` (decision 8; NaN without the tie-break).
+    grid_node : tuple (i, j, k)
+        The best node of the solver's grid (zeta, right, left amplitude).
+    basin_costs : ndarray
+        The least cost of every distinct basin the solver polished, ascending.
+    gap : float
+        ``(J_2 - J_1) / (J_1 + abs_tol)``: the two best distinct basins' relative cost gap (inf
+        with one basin).
+    basins_in_band : int
+        How many distinct basins have their minimum inside the band.
+    winner : str
+        Where the returned point came from: ``"minimiser"`` (the least-cost point itself),
+        ``"candidate"`` (another basin's minimum, walked to the band's edge), ``"profile"`` (a run
+        of the zeta profile inside the band).
+    zeta_bound : str
+        ``"min"``, ``"max"`` or ``""``: ``zeta_f`` at a bound.
+    tie_moved : bool
+        The tie-break returned a point other than the minimiser (cost above ``J_min``).
+    """
+
+    v: np.ndarray
+    command: np.ndarray
+    cost: float
+    j_min: float
+    band: float
+    grid_node: tuple[int, int, int]
+    basin_costs: np.ndarray
+    gap: float
+    basins_in_band: int
+    winner: str
+    zeta_bound: str
+    tie_moved: bool
+
+
+def _distinct(points: np.ndarray, costs: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The points (rows) and costs with duplicates (within ``tol`` in every coordinate) removed,
+    ascending in cost."""
+    order = np.argsort(costs)
+    kept: list[int] = []
+    for i in order:
+        if not any(np.all(np.abs(points[i] - points[j]) <= tol) for j in kept):
+            kept.append(int(i))
+    return points[kept], costs[kept]
+
+
+def allocation_decision(v, robot: RobotParams | None = None, scaling=None, basin_tol: float = 1e-3,
+                        tie_break: bool = True) -> AllocationDecision:  # fmt: skip
+    """Solve (39) for ``v`` with the fast solver and report its decisions (:class:`AllocationDecision`).
+
+    Parameters
+    ----------
+    v : array_like (3,)
+        Target (m/s^2, m/s^2, rad/s^2).
+    robot : RobotParams, optional
+        Default :meth:`RobotParams.paper`.
+    scaling : Scaling or None
+        As for :func:`fishlab.control.allocate` (None: K = 1).
+    basin_tol : float
+        Two polished minima whose ``(gamma_A^2, gamma_A^2, zeta_f)`` agree within this are one basin.
+    tie_break : bool
+        As for :func:`fishlab.control.allocate`.
+    """
+    robot = RobotParams.paper() if robot is None else robot
+    v = np.array(v, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"allocation_decision: v must be 3 finite numbers, got {v!r}")
+    settings = AllocationSettings.default()
+    ctx = problem_context(robot, scaling, robot.gamma0, robot.period)
+    trace: dict = {}
+    alloc = solve_fast(ctx, v, settings.weights, settings, time.perf_counter(), tie_break, trace=trace)
+    cands = trace["candidates"]
+    ok = np.isfinite(cands[:, 3])
+    _, costs = _distinct(cands[ok, :3], cands[ok, 3], basin_tol)
+    band = float(trace.get("band", math.nan))
+    gap = (costs[1] - costs[0]) / (costs[0] + settings.tie_abs_tol) if costs.size > 1 else math.inf
+    returned = trace["returned"]
+    winner = "minimiser"
+    for (origin, start), record in zip(trace.get("starts", []), trace.get("per_start", []), strict=True):
+        if np.array_equal(start, returned) or (record["point"] is not None
+                                               and np.array_equal(record["point"], returned)):
+            winner = origin
+            break
+    zeta = alloc.zeta_f
+    bound = "min" if zeta <= ctx.zeta_min else "max" if zeta >= ctx.zeta_max else ""
+    return AllocationDecision(
+        v=v, command=np.array([alloc.gamma_AR, alloc.gamma_AL, alloc.zeta_f]), cost=alloc.cost,
+        j_min=float(trace["j_min"]), band=band, grid_node=tuple(int(x) for x in trace["grid_node"]),
+        basin_costs=costs, gap=float(gap), basins_in_band=int(np.count_nonzero(costs <= band)),
+        winner=winner, zeta_bound=bound, tie_moved=not np.array_equal(returned, trace["minimiser"]),
+    )  # fmt: skip
+
+
+def decision_changes(a: AllocationDecision, b: AllocationDecision) -> tuple[str, ...]:
+    """The decisions (:data:`DECISIONS`) in which two allocations differ."""
+    return tuple(name for name in DECISIONS if getattr(a, name) != getattr(b, name))
+
+
+def near_tie_census(decisions: Sequence[AllocationDecision], eps: Sequence[float] = (1e-3, 1e-2, 1e-1)
+                    ) -> dict[str, float | dict[float, int]]:  # fmt: skip
+    """How many allocations are decided by near-ties.
+
+    Returns ``{"steps": n, "near_ties": {eps: count of gap < eps}, "several_in_band": count with
+    two or more basins inside the band (the tie-break, not the cost, chooses the basin),
+    "tie_moved": count where the tie-break moved the solution off the minimiser, "zeta_min",
+    "zeta_max": counts at a bound}``.
+    """
+    gaps = np.array([d.gap for d in decisions])
+    return {
+        "steps": len(decisions),
+        "near_ties": {float(e): int(np.count_nonzero(gaps < e)) for e in eps},
+        "several_in_band": sum(d.basins_in_band >= 2 for d in decisions),
+        "tie_moved": sum(d.tie_moved for d in decisions),
+        "zeta_min": sum(d.zeta_bound == "min" for d in decisions),
+        "zeta_max": sum(d.zeta_bound == "max" for d in decisions),
+    }
+
+
+def allocation_path(v0, v1, robot: RobotParams | None = None, scaling=None, n: int = 16
+                    ) -> tuple[np.ndarray, float]:  # fmt: skip
+    """The allocation's commands along the straight line from ``v0`` to ``v1``.
+
+    Returns ``(commands (n + 1, 3), jump_share)``: the commands at ``v0 + s (v1 - v0)``,
+    ``s = 0, 1/n, ..., 1``, and the share of the path's length (sum of the sub-steps' largest
+    command changes) that its largest sub-step carries: about ``1/n`` for a continuous change,
+    close to 1 for a jump between optima (0 when nothing changes).
+    """
+    from fishlab.control.allocation import allocate
+
+    robot = RobotParams.paper() if robot is None else robot
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"allocation_path: n must be a positive integer, got {n!r}")
+    v0, v1 = np.asarray(v0, dtype=float), np.asarray(v1, dtype=float)
+    out = np.empty((n + 1, 3))
+    for i, s in enumerate(np.linspace(0.0, 1.0, n + 1)):
+        al = allocate(v0 + s * (v1 - v0), robot, scaling=scaling)
+        out[i] = (al.gamma_AR, al.gamma_AL, al.zeta_f)
+    steps = np.max(np.abs(np.diff(out, axis=0)), axis=1)
+    total = float(np.sum(steps))
+    return out, float(np.max(steps) / total) if total > 0 else 0.0
+
+
+# --- why the loop amplifies ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class InputJacobian:
+    """The Jacobian of the averaged inputs (19)-(21) with respect to the command, weighted by
+    ``sqrt(Q)`` of (39), over the command's free variables.
+
+    ``matrix`` (3, 3): ``sqrt(Q_i) du_i / dc_j`` (columns of variables at a bound are zero);
+    ``singular_values`` of the free columns, descending; ``soft`` and ``stiff``: unit vectors in
+    command space (rad, rad, -) along the smallest and largest singular value (``soft`` is the
+    valley of (39): the change of the fins the averaged model barely feels); ``free``: which of
+    ``(gamma_AR, gamma_AL, zeta_f)`` are off their bounds.
+    """
+
+    matrix: np.ndarray
+    singular_values: np.ndarray
+    soft: np.ndarray
+    stiff: np.ndarray
+    free: tuple[bool, bool, bool]
+
+    @property
+    def condition(self) -> float:
+        """Largest over smallest singular value."""
+        return float(self.singular_values[0] / self.singular_values[-1])
+
+
+def input_jacobian(command, robot: RobotParams | None = None, scaling=None,
+                   step: float = 1e-6) -> InputJacobian:  # fmt: skip
+    """:class:`InputJacobian` at ``command = (gamma_AR, gamma_AL, zeta_f)`` (finite differences of
+    the allocation's own inputs, eq. 19-21 times ``scaling``; one-sided next to a bound)."""
+    robot = RobotParams.paper() if robot is None else robot
+    ctx = problem_context(robot, scaling, robot.gamma0, robot.period)
+    c = np.asarray(command, dtype=float)
+    lo = np.array([0.0, 0.0, ctx.zeta_min])
+    hi = np.array([ctx.amp_max, ctx.amp_max, ctx.zeta_max])
+    if c.shape != (3,) or np.any(c < lo - 1e-12) or np.any(c > hi + 1e-12):
+        raise ValueError(f"input_jacobian: command {command!r} is outside the bounds of (39)")
+    c = np.clip(c, lo, hi)
+    free = tuple(bool(lo[i] + 1e-9 < c[i] < hi[i] - 1e-9) for i in range(3))
+    if not any(free):
+        raise ValueError("input_jacobian: every variable of the command is at a bound")
+    sq_w = np.sqrt(AllocationSettings.default().weights)
+    J = np.zeros((3, 3))
+    for i in np.nonzero(free)[0]:
+        e = np.zeros(3)
+        e[i] = step
+        a, b = np.maximum(c - e, lo), np.minimum(c + e, hi)
+        J[:, i] = sq_w * (ctx.inputs(*b)[0] - ctx.inputs(*a)[0]) / (b[i] - a[i])
+    cols = np.nonzero(free)[0]
+    _, s, vt = np.linalg.svd(J[:, cols])
+    soft, stiff = np.zeros(3), np.zeros(3)
+    soft[cols], stiff[cols] = vt[-1], vt[0]
+    return InputJacobian(J, s, soft, stiff, free)
+
+
+def beat_response(robot: RobotParams, state, command, direction, step: float = 1e-4, scaling=None,
+                  model: str = "plant", blade: str = "full") -> float:  # fmt: skip
+    """How much one fin beat responds to a change of the command along ``direction``.
+
+    From ``state`` (6,), one beat with ``command + step direction`` and one with ``command``
+    (``- step direction`` too where it stays within the bounds: central difference) of the
+    fin-resolved plant (``model="plant"``, eq. 7; fins on eq. 9, no walls) or of the averaged
+    model (10) with ``scaling`` (``"averaged"``). Returns the change of the beat's final body
+    velocities ``(v_cx, v_cy, omega_z)`` over ``T_p``, as an input change ``|.|_Q`` per unit
+    ``step``: for the averaged model about ``|J_Q direction|`` (:class:`InputJacobian`).
+    """
+    if model not in ("plant", "averaged"):
+        raise ValueError(f"beat_response: model must be 'plant' or 'averaged', got {model!r}")
+    c = np.asarray(command, dtype=float)
+    d = np.asarray(direction, dtype=float)
+    x = np.asarray(state, dtype=float)
+    lo = np.array([0.0, 0.0, robot.zeta_min])
+    hi = np.array([robot.amplitude_max, robot.amplitude_max, robot.zeta_max])
+
+    def end(cc):
+        pair = BeatPair(robot.beat(cc[0], cc[2]), robot.beat(cc[1], cc[2]))
+        if model == "plant":
+            return simulate_plant(robot, [pair], x, blade=blade).x[-1, 3:]
+        return simulate_averaged(robot, [pair], x, scaling=scaling).x[-1, 3:]
+
+    up, down = c + step * d, c - step * d
+    if np.any(up < lo) or np.any(up > hi):
+        raise ValueError("beat_response: command + step direction leaves the bounds; flip the direction")
+    inside = bool(np.all(down >= lo) and np.all(down <= hi))
+    change = (end(up) - end(down)) / 2.0 if inside else end(up) - end(c)
+    return float(weighted_norm(change / robot.period) / step)
+
+
+# --- what it means for the spread over seeds ---------------------------------------------------------
+def variance_share(reference: Sequence[float], perturbed: Sequence[float]) -> dict[str, float]:
+    """How much of a metric's spread over seeds a perturbation alone reproduces.
+
+    With one pair per seed, ``x_a = f(seed) + e_a`` and ``x_b = f(seed) + e_b``, where ``e`` is the
+    part a 1e-12 change decides: ``var(e) = mean((x_a - x_b)^2) / 2`` if the two are independent
+    draws. Returns ``{"seed_std": std of x_a over seeds (ddof 1), "pair_std": sqrt(var(e)),
+    "share": var(e) / var(x_a), "max_change": max |x_a - x_b|, "max_relative": max
+    |x_a - x_b| / |x_a|}``. With few seeds the share is a rough estimate and may exceed 1.
+    """
+    a, b = np.asarray(reference, dtype=float), np.asarray(perturbed, dtype=float)
+    if a.shape != b.shape or a.ndim != 1 or a.size < 2:
+        raise ValueError("variance_share: two 1-D sequences of the same length (>= 2 seeds)")
+    var_e = float(np.mean((a - b) ** 2) / 2.0)
+    var_total = float(np.var(a, ddof=1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.abs(a - b) / np.abs(a)
+    return {
+        "seed_std": math.sqrt(var_total),
+        "pair_std": math.sqrt(var_e),
+        "share": var_e / var_total if var_total > 0 else math.nan,
+        "max_change": float(np.max(np.abs(a - b))),
+        "max_relative": float(np.max(rel)),
+    }
