@@ -69,6 +69,10 @@ __all__ = [
     "input_jacobian",
     "InputJacobian",
     "beat_response",
+    "response_ratio",
+    "beat_divergence",
+    "GrowthDecomposition",
+    "growth_decomposition",
     "variance_share",
 ]
 
@@ -96,6 +100,8 @@ class PerturbedPair:
     histories : tuple of dict or None
         Backstepping only: each trial's :meth:`fishlab.control.Backstepping.history_arrays`
         (nominal inputs ``v``, realised inputs ``u``, auxiliary states, ...), else None.
+    scaling : Scaling or None
+        The scaling functions backstepping's allocation used (None: K = 1, or PID).
     """
 
     controller: str
@@ -104,6 +110,7 @@ class PerturbedPair:
     reference: Trial
     perturbed: Trial
     histories: tuple[dict, dict] | None = None
+    scaling: object = None
 
     @property
     def trials(self) -> tuple[Trial, Trial]:
@@ -153,12 +160,15 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
         raise ValueError("perturbed_pair: the initial state comes from the seed; pass delta instead")
     d = _delta(delta)
 
+    scaling = None
+    if controller == "backstepping":
+        scaling = resolve_scaling(trial_kwargs.get("scaling", DEFAULT_SCALING))[0]
+
     def make():
         if controller != "backstepping":
             return controller
         cfg = trial_kwargs.get("config") or experiment_config()
         robot = trial_kwargs.get("robot") or RobotParams.paper()
-        scaling = resolve_scaling(trial_kwargs.get("scaling", DEFAULT_SCALING))[0]
         return make_controller("backstepping", robot, scaling, trial_kwargs.get("solver", "fast"),
                                trial_kwargs.get("gains"), cfg.control_period)  # fmt: skip
 
@@ -170,7 +180,7 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
         if not isinstance(ctrl, str):
             histories.append(ctrl.history_arrays())
     kept = tuple(histories) if histories else None
-    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept)
+    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept, scaling)
 
 
 # --- where and how fast the difference grows ------------------------------------------------------
@@ -284,6 +294,105 @@ def step_differences(pair: PerturbedPair) -> dict[str, np.ndarray]:
         "command": dc,
         "allocation_gain": gain,
     }
+
+
+def beat_divergence(a: Trial, b: Trial) -> np.ndarray:
+    """Per control step ``k``, the largest distance of the two trials' true positions over
+    ``[t_k, t_k + t_s]`` (m), shape (m,): the size of the difference the command of step ``k``
+    leaves (free of the within-beat wag of :func:`divergence`)."""
+    t, pos, _ = divergence(a, b)
+    t_s = float(a.info.get("control_period", 1.0))
+    out = np.empty(a.control_t.size)
+    for k, t_k in enumerate(a.control_t):
+        inside = (t >= t_k - 1e-9) & (t <= t_k + t_s + 1e-9)
+        out[k] = float(np.max(pos[inside])) if inside.any() else math.nan
+    return out
+
+
+@dataclass(frozen=True)
+class GrowthDecomposition:
+    """How a pair's difference grew until it saturated, step by step (:func:`growth_decomposition`).
+
+    Attributes
+    ----------
+    steps : int
+        Control steps examined: from the first to the one whose :func:`beat_divergence` first
+        reaches the ceiling (or the last).
+    kind : tuple of str
+        Per step, ``"jump"`` (the allocation jumps between optima: its command along the straight
+        line between the two trials' targets changes in one sub-step by at least ``jump_ratio`` of
+        the whole change, and the change is at least ``min_change``) or ``"continuous"``.
+    growth : ndarray (steps,)
+        ``log10`` of the beat divergence's growth over each step (the first step: over the
+        initial shift ``|delta|``).
+    jump_ratio : ndarray (steps,)
+        :func:`allocation_path`'s ratio (NaN where the command change is below ``min_change``).
+    t_s : float
+        s, the control period.
+    """
+
+    steps: int
+    kind: tuple[str, ...]
+    growth: np.ndarray
+    jump_ratio: np.ndarray
+    t_s: float
+
+    def decades(self, kind: str) -> float:
+        """Total ``log10`` growth over the steps of one kind (``"jump"`` or ``"continuous"``)."""
+        return float(sum(g for g, k in zip(self.growth, self.kind, strict=True) if k == kind))
+
+    def count(self, kind: str) -> int:
+        """Number of steps of one kind."""
+        return sum(k == kind for k in self.kind)
+
+    @property
+    def first_jump(self) -> int | None:
+        """Index of the first jump, or None."""
+        return self.kind.index("jump") if "jump" in self.kind else None
+
+    @property
+    def continuous_rate(self) -> float:
+        """Mean growth rate over the continuous steps, 1/s (natural log; NaN without any)."""
+        n = self.count("continuous")
+        return self.decades("continuous") * math.log(10.0) / (n * self.t_s) if n else math.nan
+
+
+def growth_decomposition(pair: PerturbedPair, ceiling: float = 1e-3, min_change: float = 1e-6,
+                         jump_ratio: float = 0.5, n: int = 8) -> GrowthDecomposition:  # fmt: skip
+    """Split a backstepping pair's growth into the steps where the allocation (39) jumps between
+    optima and those where it changes continuously (:class:`GrowthDecomposition`).
+
+    Each step's command change is tested with :func:`allocation_path` (``n`` sub-steps) between
+    the two trials' targets ``v`` where it is at least ``min_change`` (rad or -); smaller changes
+    cannot be jumps. The growth of step ``k`` is that of :func:`beat_divergence` from step
+    ``k - 1`` to ``k`` (m per m), up to the step where it first reaches ``ceiling`` (m).
+    """
+    if pair.histories is None:
+        raise ValueError("growth_decomposition: needs a backstepping pair (the controller's history)")
+    if not (0 < jump_ratio <= 1 and min_change > 0 and ceiling > 0):
+        raise ValueError("growth_decomposition: need 0 < jump_ratio <= 1, min_change > 0, ceiling > 0")
+    a, b = pair.trials
+    ha, hb = pair.histories
+    robot = a.info["robot"]
+    size = beat_divergence(a, b)
+    reached = np.nonzero(size >= ceiling)[0]
+    last = int(reached[0]) if reached.size else size.size - 1
+    index = {float(t): i for i, t in enumerate(ha["t"])}
+    dc = command_difference(a, b)
+    kinds, growth, ratios = [], np.empty(last + 1), np.full(last + 1, np.nan)
+    before = float(np.max(np.abs(pair.delta[:2]))) or float(np.max(np.abs(pair.delta)))
+    for k in range(last + 1):
+        kind = "continuous"
+        row = index.get(float(a.control_t[k]))
+        if dc[k] >= min_change and row is not None:
+            _, ratios[k] = allocation_path(ha["v"][row], hb["v"][row], robot, pair.scaling, n)
+            if ratios[k] >= jump_ratio:
+                kind = "jump"
+        kinds.append(kind)
+        growth[k] = math.log10(max(size[k], 1e-300) / max(before, 1e-300))
+        before = size[k]
+    t_s = float(a.info.get("control_period", 1.0))
+    return GrowthDecomposition(last + 1, tuple(kinds), growth, ratios, t_s)
 
 
 # --- what the allocation decides --------------------------------------------------------------------
@@ -420,10 +529,11 @@ def allocation_path(v0, v1, robot: RobotParams | None = None, scaling=None, n: i
                     ) -> tuple[np.ndarray, float]:  # fmt: skip
     """The allocation's commands along the straight line from ``v0`` to ``v1``.
 
-    Returns ``(commands (n + 1, 3), jump_share)``: the commands at ``v0 + s (v1 - v0)``,
-    ``s = 0, 1/n, ..., 1``, and the share of the path's length (sum of the sub-steps' largest
-    command changes) that its largest sub-step carries: about ``1/n`` for a continuous change,
-    close to 1 for a jump between optima (0 when nothing changes).
+    Returns ``(commands (n + 1, 3), jump_ratio)``: the commands at ``v0 + s (v1 - v0)``,
+    ``s = 0, 1/n, ..., 1``, and the largest sub-step's command change over the change between the
+    ends (largest entry, rad or -): about ``1/n`` for a continuous change, about 1 or more for a
+    jump between optima (more when the choice flickers along the line; inf when the ends agree
+    but the path does not, 0 when nothing changes).
     """
     from fishlab.control.allocation import allocate
 
@@ -435,9 +545,11 @@ def allocation_path(v0, v1, robot: RobotParams | None = None, scaling=None, n: i
     for i, s in enumerate(np.linspace(0.0, 1.0, n + 1)):
         al = allocate(v0 + s * (v1 - v0), robot, scaling=scaling)
         out[i] = (al.gamma_AR, al.gamma_AL, al.zeta_f)
-    steps = np.max(np.abs(np.diff(out, axis=0)), axis=1)
-    total = float(np.sum(steps))
-    return out, float(np.max(steps) / total) if total > 0 else 0.0
+    largest = float(np.max(np.abs(np.diff(out, axis=0))))
+    ends = float(np.max(np.abs(out[-1] - out[0])))
+    if largest == 0.0:
+        return out, 0.0
+    return out, largest / ends if ends > 0 else math.inf
 
 
 # --- why the loop amplifies ----------------------------------------------------------------------------
@@ -494,37 +606,52 @@ def input_jacobian(command, robot: RobotParams | None = None, scaling=None,
     return InputJacobian(J, s, soft, stiff, free)
 
 
-def beat_response(robot: RobotParams, state, command, direction, step: float = 1e-4, scaling=None,
-                  model: str = "plant", blade: str = "full") -> float:  # fmt: skip
-    """How much one fin beat responds to a change of the command along ``direction``.
+def beat_response(robot: RobotParams, state, command_a, command_b, scaling=None, model: str = "plant",
+                  blade: str = "full") -> float:  # fmt: skip
+    """How differently one fin beat moves the body under two commands.
 
-    From ``state`` (6,), one beat with ``command + step direction`` and one with ``command``
-    (``- step direction`` too where it stays within the bounds: central difference) of the
-    fin-resolved plant (``model="plant"``, eq. 7; fins on eq. 9, no walls) or of the averaged
-    model (10) with ``scaling`` (``"averaged"``). Returns the change of the beat's final body
-    velocities ``(v_cx, v_cy, omega_z)`` over ``T_p``, as an input change ``|.|_Q`` per unit
-    ``step``: for the averaged model about ``|J_Q direction|`` (:class:`InputJacobian`).
+    From ``state`` (6,), one beat with ``command_a`` and one with ``command_b`` (each
+    ``(gamma_AR, gamma_AL, zeta_f)``) of the fin-resolved plant (``model="plant"``, eq. 7; fins on
+    eq. 9, no walls) or of the averaged model (10) with ``scaling`` (``"averaged"``). Returns the
+    difference of the beats' final body velocities ``(v_cx, v_cy, omega_z)`` over ``T_p``, an
+    input difference in ``|.|_Q`` (eq. 39): for the averaged model about ``|u_b - u_a|_Q``.
     """
     if model not in ("plant", "averaged"):
         raise ValueError(f"beat_response: model must be 'plant' or 'averaged', got {model!r}")
-    c = np.asarray(command, dtype=float)
-    d = np.asarray(direction, dtype=float)
     x = np.asarray(state, dtype=float)
-    lo = np.array([0.0, 0.0, robot.zeta_min])
-    hi = np.array([robot.amplitude_max, robot.amplitude_max, robot.zeta_max])
 
-    def end(cc):
-        pair = BeatPair(robot.beat(cc[0], cc[2]), robot.beat(cc[1], cc[2]))
+    def end(c):
+        pair = BeatPair(robot.beat(float(c[0]), float(c[2])), robot.beat(float(c[1]), float(c[2])))
         if model == "plant":
             return simulate_plant(robot, [pair], x, blade=blade).x[-1, 3:]
         return simulate_averaged(robot, [pair], x, scaling=scaling).x[-1, 3:]
 
-    up, down = c + step * d, c - step * d
-    if np.any(up < lo) or np.any(up > hi):
-        raise ValueError("beat_response: command + step direction leaves the bounds; flip the direction")
-    inside = bool(np.all(down >= lo) and np.all(down <= hi))
-    change = (end(up) - end(down)) / 2.0 if inside else end(up) - end(c)
-    return float(weighted_norm(change / robot.period) / step)
+    return float(weighted_norm((end(command_b) - end(command_a)) / robot.period))
+
+
+def response_ratio(robot: RobotParams, state, command_a, command_b, scaling=None,
+                   step: float = 1e-4) -> float:  # fmt: skip
+    """The plant's :func:`beat_response` over the averaged model's for two commands: how much more
+    (or less) the fin-resolved plant distinguishes them than the model the allocation (39) uses.
+
+    Commands closer than ``step`` (rad or -) are compared along their difference's direction
+    with a change of ``step`` (a linear response; tiny differences are below the integrator's
+    resolution), from ``command_a`` towards ``command_b`` (away from it if that leaves the bounds).
+    """
+    a, b = np.asarray(command_a, dtype=float), np.asarray(command_b, dtype=float)
+    d = b - a
+    size = float(np.max(np.abs(d)))
+    if size == 0.0:
+        raise ValueError("response_ratio: the two commands are equal")
+    if size < step:
+        lo = np.array([0.0, 0.0, robot.zeta_min])
+        hi = np.array([robot.amplitude_max, robot.amplitude_max, robot.zeta_max])
+        b = a + step * d / size
+        if np.any(b < lo) or np.any(b > hi):
+            b = a - step * d / size
+    plant = beat_response(robot, state, a, b, model="plant")
+    model = beat_response(robot, state, a, b, scaling=scaling, model="averaged")
+    return plant / model if model > 0 else math.inf
 
 
 # --- what it means for the spread over seeds ---------------------------------------------------------
