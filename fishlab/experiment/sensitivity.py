@@ -31,20 +31,15 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from fishlab.control.allocation import AllocationSettings
+from fishlab.control import Backstepping
+from fishlab.control.allocation import AllocationSettings, allocate
 from fishlab.control.allocation.fast import solve_fast
 from fishlab.control.allocation.problem import problem_context
-from fishlab.experiment.simulation import (
-    DEFAULT_SCALING,
-    Trial,
-    make_controller,
-    resolve_scaling,
-    run_trial,
-)
+from fishlab.experiment.simulation import DEFAULT_SCALING, Trial, resolve_scaling, run_trial
 from fishlab.model import BeatPair, simulate_averaged, simulate_plant
 from fishlab.params import RobotParams
 from fishlab.settings import experiment_config
@@ -74,6 +69,14 @@ __all__ = [
     "GrowthDecomposition",
     "growth_decomposition",
     "variance_share",
+    "STUDY_METRICS",
+    "metric_rows",
+    "spread_rows",
+    "first_to_reach",
+    "trial_decisions",
+    "first_divergence_row",
+    "growth_row",
+    "valley_analysis",
 ]
 
 #: The default perturbation: the initial ``X`` moved by 1e-12 m.
@@ -102,6 +105,8 @@ class PerturbedPair:
         (nominal inputs ``v``, realised inputs ``u``, auxiliary states, ...), else None.
     scaling : Scaling or None
         The scaling functions backstepping's allocation used (None: K = 1, or PID).
+    allocation_options : dict
+        Backstepping's allocation options (e.g. ``{"tie_break": False}``; empty: the default).
     """
 
     controller: str
@@ -111,6 +116,7 @@ class PerturbedPair:
     perturbed: Trial
     histories: tuple[dict, dict] | None = None
     scaling: object = None
+    allocation_options: dict = field(default_factory=dict)
 
     @property
     def trials(self) -> tuple[Trial, Trial]:
@@ -131,7 +137,7 @@ def _delta(delta) -> np.ndarray:
 
 
 def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAULT_SHIFT,
-                   **trial_kwargs) -> PerturbedPair:  # fmt: skip
+                   allocation_options: dict | None = None, **trial_kwargs) -> PerturbedPair:  # fmt: skip
     """Run ``controller`` from the seed's initial state and from that state plus ``delta``.
 
     Parameters
@@ -143,6 +149,9 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
     delta : float or array_like (6,)
         A number is a shift of ``X`` in m (default 1e-12 m); an array is added to the whole
         initial state.
+    allocation_options : dict, optional
+        Backstepping's allocation options (:class:`fishlab.control.Backstepping`), e.g.
+        ``{"tie_break": False}``; default none (the paper's problem with decision 8's tie-break).
     **trial_kwargs
         Passed to :func:`fishlab.experiment.simulation.run_trial` (``duration``, ``loop``,
         ``scaling``, ``plant_model``, ...; not ``initial_state``).
@@ -150,16 +159,18 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
     Returns
     -------
     PerturbedPair
-        Backstepping runs as a :class:`fishlab.control.Backstepping` instance built exactly as
-        ``run_trial("backstepping", ...)`` builds it (the same trial, bitwise), so that its
-        per-step history is kept.
+        Backstepping runs as a :class:`fishlab.control.Backstepping` instance built as
+        ``run_trial("backstepping", ...)`` builds it (without ``allocation_options`` the same
+        trial, bitwise), so that its per-step history is kept.
     """
     if controller not in ("backstepping", "pid"):
         raise ValueError(f"perturbed_pair: controller must be 'backstepping' or 'pid', got {controller!r}")
     if "initial_state" in trial_kwargs:
         raise ValueError("perturbed_pair: the initial state comes from the seed; pass delta instead")
     d = _delta(delta)
-
+    options = dict(allocation_options or {})
+    if options and controller != "backstepping":
+        raise ValueError("perturbed_pair: allocation_options are backstepping's")
     scaling = None
     if controller == "backstepping":
         scaling = resolve_scaling(trial_kwargs.get("scaling", DEFAULT_SCALING))[0]
@@ -169,8 +180,9 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
             return controller
         cfg = trial_kwargs.get("config") or experiment_config()
         robot = trial_kwargs.get("robot") or RobotParams.paper()
-        return make_controller("backstepping", robot, scaling, trial_kwargs.get("solver", "fast"),
-                               trial_kwargs.get("gains"), cfg.control_period)  # fmt: skip
+        return Backstepping(robot, gains=trial_kwargs.get("gains"), scaling=scaling,
+                            solver=trial_kwargs.get("solver", "fast"), sample_time=cfg.control_period,
+                            allocation_options=options or None)  # fmt: skip
 
     trials, histories = [], []
     for shift in (None, d):
@@ -180,7 +192,7 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
         if not isinstance(ctrl, str):
             histories.append(ctrl.history_arrays())
     kept = tuple(histories) if histories else None
-    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept, scaling)
+    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept, scaling, options)
 
 
 # --- where and how fast the difference grows ------------------------------------------------------
@@ -385,7 +397,8 @@ def growth_decomposition(pair: PerturbedPair, ceiling: float = 1e-3, min_change:
         kind = "continuous"
         row = index.get(float(a.control_t[k]))
         if dc[k] >= min_change and row is not None:
-            _, ratios[k] = allocation_path(ha["v"][row], hb["v"][row], robot, pair.scaling, n)
+            _, ratios[k] = allocation_path(ha["v"][row], hb["v"][row], robot, pair.scaling, n,
+                                           **pair.allocation_options)  # fmt: skip
             if ratios[k] >= jump_ratio:
                 kind = "jump"
         kinds.append(kind)
@@ -525,25 +538,24 @@ def near_tie_census(decisions: Sequence[AllocationDecision], eps: Sequence[float
     }
 
 
-def allocation_path(v0, v1, robot: RobotParams | None = None, scaling=None, n: int = 16
-                    ) -> tuple[np.ndarray, float]:  # fmt: skip
+def allocation_path(v0, v1, robot: RobotParams | None = None, scaling=None, n: int = 16,
+                    **options) -> tuple[np.ndarray, float]:  # fmt: skip
     """The allocation's commands along the straight line from ``v0`` to ``v1``.
 
     Returns ``(commands (n + 1, 3), jump_ratio)``: the commands at ``v0 + s (v1 - v0)``,
     ``s = 0, 1/n, ..., 1``, and the largest sub-step's command change over the change between the
     ends (largest entry, rad or -): about ``1/n`` for a continuous change, about 1 or more for a
     jump between optima (more when the choice flickers along the line; inf when the ends agree
-    but the path does not, 0 when nothing changes).
+    but the path does not, 0 when nothing changes). ``options`` go to :func:`allocate` (e.g.
+    ``tie_break=False``).
     """
-    from fishlab.control.allocation import allocate
-
     robot = RobotParams.paper() if robot is None else robot
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ValueError(f"allocation_path: n must be a positive integer, got {n!r}")
     v0, v1 = np.asarray(v0, dtype=float), np.asarray(v1, dtype=float)
     out = np.empty((n + 1, 3))
     for i, s in enumerate(np.linspace(0.0, 1.0, n + 1)):
-        al = allocate(v0 + s * (v1 - v0), robot, scaling=scaling)
+        al = allocate(v0 + s * (v1 - v0), robot, scaling=scaling, **options)
         out[i] = (al.gamma_AR, al.gamma_AL, al.zeta_f)
     largest = float(np.max(np.abs(np.diff(out, axis=0))))
     ends = float(np.max(np.abs(out[-1] - out[0])))
@@ -678,3 +690,154 @@ def variance_share(reference: Sequence[float], perturbed: Sequence[float]) -> di
         "max_change": float(np.max(np.abs(a - b))),
         "max_relative": float(np.max(rel)),
     }
+
+
+# --- notebook 10's study: rows of its tables ----------------------------------------------------------
+#: The metrics notebook 10 compares between the two trials of a pair (keys of ``Trial.metrics()``).
+STUDY_METRICS = ("position_error_m", "orientation_error_deg", "steady_state_orientation_error_deg", "effort")
+
+
+def metric_rows(pairs: Sequence[PerturbedPair], keys: Sequence[str] = STUDY_METRICS) -> list[dict]:
+    """One row per pair: ``controller``, ``seed``, and per metric ``key`` of ``Trial.metrics()`` its
+    value in both trials (``key``, ``key + "_perturbed"``) and the change (``key + "_change"``,
+    perturbed minus reference, in the metric's unit)."""
+    rows = []
+    for pair in pairs:
+        ma, mb = pair.reference.metrics(), pair.perturbed.metrics()
+        row = {"controller": pair.controller, "seed": pair.seed}
+        for key in keys:
+            row[key], row[f"{key}_perturbed"], row[f"{key}_change"] = ma[key], mb[key], mb[key] - ma[key]
+        rows.append(row)
+    return rows
+
+
+def spread_rows(pairs: Sequence[PerturbedPair], keys: Sequence[str] = STUDY_METRICS) -> list[dict]:
+    """Per controller and metric, :func:`variance_share` over the pairs (one per seed): ``controller``,
+    ``metric``, ``seeds`` and the keys of :func:`variance_share`."""
+    rows = []
+    for controller in dict.fromkeys(p.controller for p in pairs):
+        mine = [p for p in pairs if p.controller == controller]
+        for key in keys:
+            share = variance_share([p.reference.metrics()[key] for p in mine],
+                                   [p.perturbed.metrics()[key] for p in mine])  # fmt: skip
+            rows.append({"controller": controller, "metric": key, "seeds": len(mine), **share})
+    return rows
+
+
+def first_to_reach(pairs: Sequence[PerturbedPair], level: float) -> PerturbedPair:
+    """The pair whose position divergence first reaches ``level`` (m); if none does, the one with
+    the largest divergence at the end."""
+    if not pairs:
+        raise ValueError("first_to_reach: no pairs")
+    best, best_t, best_end = None, math.inf, -math.inf
+    for pair in pairs:
+        t, pos, _ = divergence(*pair.trials)
+        hit = np.nonzero(pos >= level)[0]
+        t_hit = float(t[hit[0]]) if hit.size else math.inf
+        if t_hit < best_t or (t_hit == best_t == math.inf and pos[-1] > best_end):
+            best, best_t, best_end = pair, t_hit, float(pos[-1])
+    return best
+
+
+def trial_decisions(pair: PerturbedPair, which: int = 0) -> list[AllocationDecision]:
+    """:func:`allocation_decision` of every control step's target ``v`` of one trial of a
+    backstepping pair (0: the reference, 1: the perturbed trial), with the pair's scaling and
+    tie-break setting."""
+    if pair.histories is None:
+        raise ValueError("trial_decisions: needs a backstepping pair (the controller's history)")
+    robot = pair.trials[which].info["robot"]
+    tie = bool(pair.allocation_options.get("tie_break", True))
+    return [allocation_decision(v, robot, pair.scaling, tie_break=tie) for v in pair.histories[which]["v"]]
+
+
+def first_divergence_row(pair: PerturbedPair, tol: float = 1e-9) -> dict:
+    """What the allocation (39) does at a backstepping pair's :func:`first_divergence` step.
+
+    Keys: ``seed``, ``step`` (None if the commands never differ by more than ``tol``; the other
+    entries are then NaN or empty), ``t`` (s), ``position`` and ``v``, ``command`` of
+    :func:`step_differences` at that step, ``changed`` (:func:`decision_changes`), ``gap``
+    (the reference trial's :attr:`AllocationDecision.gap`), ``zeta_bound``, ``soft_share`` (the
+    share of the command difference along :attr:`InputJacobian.soft`) and ``condition``.
+    """
+    a, b = pair.trials
+    k = first_divergence(a, b, tol)
+    row = {"seed": pair.seed, "step": k, "t": math.nan, "position": math.nan, "v": math.nan,
+           "command": math.nan, "changed": (), "gap": math.nan, "zeta_bound": "", "soft_share": math.nan,
+           "condition": math.nan}  # fmt: skip
+    if k is None:
+        return row
+    diff = step_differences(pair)
+    i = int(np.searchsorted(diff["t"], a.control_t[k]))
+    robot = a.info["robot"]
+    tie = bool(pair.allocation_options.get("tie_break", True))
+    da = allocation_decision(pair.histories[0]["v"][i], robot, pair.scaling, tie_break=tie)
+    db = allocation_decision(pair.histories[1]["v"][i], robot, pair.scaling, tie_break=tie)
+    jac = input_jacobian(a.commands[k], robot, pair.scaling)
+    dc = b.commands[k] - a.commands[k]
+    row.update(t=float(a.control_t[k]), position=float(diff["position"][i]), v=float(diff["v"][i]),
+               command=float(diff["command"][i]), changed=decision_changes(da, db), gap=da.gap,
+               zeta_bound=da.zeta_bound, soft_share=float(abs(jac.soft @ dc) / np.linalg.norm(dc)),
+               condition=jac.condition)  # fmt: skip
+    return row
+
+
+def growth_row(pair: PerturbedPair, floor: float = 1e-9, ceiling: float = 1e-4, saturation: float = 1e-3,
+               **decomposition) -> tuple[dict, GrowthDecomposition]:  # fmt: skip
+    """A backstepping pair's growth: the exponential fit of its position divergence between
+    ``floor`` and ``ceiling`` (m, :func:`growth_rate`) and :func:`growth_decomposition` up to
+    ``saturation`` (m). Keys: ``seed``, ``first_divergence`` (step), ``rate`` (1/s),
+    ``doubling_time`` (s), ``fit_from``, ``fit_to`` (s), ``steps``, ``continuous_decades``,
+    ``jump_decades``, ``jumps``, ``first_jump`` (step or None), ``at_first_jump`` (the beat
+    divergence before it, m), ``continuous_rate`` (1/s), ``final`` (the divergence at the end, m)."""
+    a, b = pair.trials
+    t, pos, _ = divergence(a, b)
+    fit = growth_rate(t, pos, floor, ceiling)
+    dec = growth_decomposition(pair, ceiling=saturation, **decomposition)
+    size = beat_divergence(a, b)
+    j = dec.first_jump
+    before_jump = math.nan if j is None else float(size[j - 1] if j > 0 else np.max(np.abs(pair.delta)))
+    row = {
+        "seed": pair.seed, "first_divergence": first_divergence(a, b), "rate": fit.rate,
+        "doubling_time": fit.doubling_time, "fit_from": fit.t_start, "fit_to": fit.t_end, "steps": dec.steps,
+        "continuous_decades": dec.decades("continuous"), "jump_decades": dec.decades("jump"),
+        "jumps": dec.count("jump"), "first_jump": j,
+        "at_first_jump": before_jump,
+        "continuous_rate": dec.continuous_rate, "final": float(pos[-1]),
+    }  # fmt: skip
+    return row, dec
+
+
+def valley_analysis(pair: PerturbedPair, last_step: int | None = None,
+                    step: float = 1e-4) -> dict[str, np.ndarray]:  # fmt: skip
+    """Along the valley of (39), step by step, for the steps of a backstepping pair whose commands
+    differ (up to ``last_step``, default all).
+
+    Keys (arrays over those steps): ``step``; ``soft_share`` of the command difference along
+    :attr:`InputJacobian.soft` at the reference trial's command; ``condition`` of the inputs'
+    Jacobian there; ``soft_ratio`` and ``stiff_ratio``, :func:`response_ratio` of a change of
+    ``step`` along the soft and the stiff direction (from the reference trial's true state at the
+    step); ``command_ratio``, :func:`response_ratio` of the two trials' commands themselves.
+    """
+    a, b = pair.trials
+    robot = a.info["robot"]
+    dc = command_difference(a, b)
+    last = dc.size - 1 if last_step is None else min(int(last_step), dc.size - 1)
+    out: dict[str, list] = {k: [] for k in ("step", "soft_share", "condition", "soft_ratio", "stiff_ratio",
+                                            "command_ratio")}  # fmt: skip
+    for k in range(last + 1):
+        if dc[k] == 0.0:
+            continue
+        c = a.commands[k]
+        try:
+            jac = input_jacobian(c, robot, pair.scaling)
+        except ValueError:  # every variable at a bound: no valley to move along
+            continue
+        x = a.state[int(np.searchsorted(a.t, a.control_t[k] - 1e-9))]
+        d = b.commands[k] - c
+        out["step"].append(k)
+        out["soft_share"].append(float(abs(jac.soft @ d) / np.linalg.norm(d)))
+        out["condition"].append(jac.condition)
+        for name, direction in (("soft_ratio", jac.soft), ("stiff_ratio", jac.stiff)):
+            out[name].append(response_ratio(robot, x, c, c + 1e-3 * step * direction, pair.scaling, step))
+        out["command_ratio"].append(response_ratio(robot, x, c, b.commands[k], pair.scaling, step))
+    return {k: np.array(v) for k, v in out.items()}
