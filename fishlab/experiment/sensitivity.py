@@ -69,6 +69,8 @@ __all__ = [
     "GrowthDecomposition",
     "growth_decomposition",
     "variance_share",
+    "proportionality",
+    "share_interval",
     "STUDY_METRICS",
     "metric_rows",
     "spread_rows",
@@ -432,9 +434,10 @@ class AllocationDecision:
     basins_in_band : int
         How many distinct basins have their minimum inside the band.
     winner : str
-        Where the returned point came from: ``"minimiser"`` (the least-cost point itself),
-        ``"candidate"`` (another basin's minimum, walked to the band's edge), ``"profile"`` (a run
-        of the zeta profile inside the band).
+        Where the returned point came from: the first start of the tie-break (in the solver's
+        order) whose result lies within ``basin_tol`` of it: ``"minimiser"`` (the least-cost
+        point, or the band's edge reached from it), ``"candidate"`` (another basin's minimum,
+        walked to the band's edge), ``"profile"`` (a run of the zeta profile inside the band).
     zeta_bound : str
         ``"min"``, ``"max"`` or ``""``: ``zeta_f`` at a bound.
     tie_moved : bool
@@ -499,8 +502,8 @@ def allocation_decision(v, robot: RobotParams | None = None, scaling=None, basin
     returned = trace["returned"]
     winner = "minimiser"
     for (origin, start), record in zip(trace.get("starts", []), trace.get("per_start", []), strict=True):
-        if np.array_equal(start, returned) or (record["point"] is not None
-                                               and np.array_equal(record["point"], returned)):
+        ends = [start] if record["point"] is None else [start, record["point"]]
+        if any(np.all(np.abs(np.asarray(e) - returned) <= basin_tol) for e in ends):
             winner = origin
             break
     zeta = alloc.zeta_f
@@ -692,6 +695,46 @@ def variance_share(reference: Sequence[float], perturbed: Sequence[float]) -> di
     }
 
 
+def proportionality(small: PerturbedPair, large: PerturbedPair, below: float = 1e-5) -> tuple[float, int]:
+    """Whether two pairs of one seed, with perturbations of different size, diverge in proportion.
+
+    Returns ``(median ratio, steps)``: the median over the control steps at which the larger
+    pair's :func:`beat_divergence` is still below ``below`` (m) of the ratio of the two pairs'
+    beat divergences, and how many steps that is. A linear (tangent) growth gives the ratio of
+    the perturbations, ``|delta_large| / |delta_small|``; a jump would not.
+    """
+    if small.seed != large.seed or small.controller != large.controller:
+        raise ValueError("proportionality: the pairs must share controller and seed")
+    d_small, d_large = beat_divergence(*small.trials), beat_divergence(*large.trials)
+    reached = np.nonzero(d_large >= below)[0]
+    stop = int(reached[0]) if reached.size else d_large.size
+    ok = d_small[:stop] > 0
+    if not ok.any():
+        return math.nan, 0
+    return float(np.median(d_large[:stop][ok] / d_small[:stop][ok])), int(np.count_nonzero(ok))
+
+
+def share_interval(reference: Sequence[float], perturbed: Sequence[float], rng: np.random.Generator,
+                   n: int = 2000, level: float = 0.95) -> tuple[float, float]:  # fmt: skip
+    """Bootstrap ``level`` interval (percentiles) of :func:`variance_share`'s ``share``, resampling
+    the seeds (pairs) with ``rng`` (a numpy Generator); resamples with no spread are skipped."""
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError("share_interval: rng must be a numpy.random.Generator")
+    a, b = np.asarray(reference, dtype=float), np.asarray(perturbed, dtype=float)
+    if a.shape != b.shape or a.ndim != 1 or a.size < 2:
+        raise ValueError("share_interval: two 1-D sequences of the same length (>= 2 seeds)")
+    shares = []
+    for _ in range(int(n)):
+        i = rng.integers(0, a.size, a.size)
+        var_total = float(np.var(a[i], ddof=1))
+        if var_total > 0:
+            shares.append(float(np.mean((a[i] - b[i]) ** 2) / 2.0) / var_total)
+    if not shares:
+        return math.nan, math.nan
+    lo, hi = np.percentile(shares, [50 * (1 - level), 50 * (1 + level)])
+    return float(lo), float(hi)
+
+
 # --- notebook 10's study: rows of its tables ----------------------------------------------------------
 #: The metrics notebook 10 compares between the two trials of a pair (keys of ``Trial.metrics()``).
 STUDY_METRICS = ("position_error_m", "orientation_error_deg", "steady_state_orientation_error_deg", "effort")
@@ -711,16 +754,21 @@ def metric_rows(pairs: Sequence[PerturbedPair], keys: Sequence[str] = STUDY_METR
     return rows
 
 
-def spread_rows(pairs: Sequence[PerturbedPair], keys: Sequence[str] = STUDY_METRICS) -> list[dict]:
+def spread_rows(pairs: Sequence[PerturbedPair], keys: Sequence[str] = STUDY_METRICS,
+                rng: np.random.Generator | None = None) -> list[dict]:  # fmt: skip
     """Per controller and metric, :func:`variance_share` over the pairs (one per seed): ``controller``,
-    ``metric``, ``seeds`` and the keys of :func:`variance_share`."""
+    ``metric``, ``seeds``, the keys of :func:`variance_share` and, with ``rng``, ``share_low`` and
+    ``share_high`` (:func:`share_interval`, 95 %)."""
     rows = []
     for controller in dict.fromkeys(p.controller for p in pairs):
         mine = [p for p in pairs if p.controller == controller]
         for key in keys:
-            share = variance_share([p.reference.metrics()[key] for p in mine],
-                                   [p.perturbed.metrics()[key] for p in mine])  # fmt: skip
-            rows.append({"controller": controller, "metric": key, "seeds": len(mine), **share})
+            a = [p.reference.metrics()[key] for p in mine]
+            b = [p.perturbed.metrics()[key] for p in mine]
+            row = {"controller": controller, "metric": key, "seeds": len(mine), **variance_share(a, b)}
+            if rng is not None:
+                row["share_low"], row["share_high"] = share_interval(a, b, rng)
+            rows.append(row)
     return rows
 
 
