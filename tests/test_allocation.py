@@ -367,6 +367,35 @@ def test_tie_break_off_returns_the_minimiser(targets):
         assert _amp2(tied) <= _amp2(plain)
 
 
+@pytest.mark.parametrize("scaling", [None, "identified", "smooth"])
+@pytest.mark.parametrize("tie_break", [True, False])
+def test_fast_trace_is_the_same_computation(scaling, tie_break):
+    """solve_fast's optional trace records its decisions and changes nothing: bitwise the same result."""
+    import time
+
+    from fishlab.control.allocation.fast import solve_fast
+    from fishlab.control.allocation.problem import problem_context
+    from fishlab.scaling import controller_scaling
+
+    k = {"identified": controller_scaling(), "smooth": SmoothScaling()}.get(scaling)
+    settings = AllocationSettings.default()
+    ctx = problem_context(ROBOT, k, ROBOT.gamma0, ROBOT.period)
+    for v in random_targets(ROBOT, 6, seed=11, scaling=k):
+        trace = {}
+        traced = solve_fast(ctx, v, settings.weights, settings, time.perf_counter(), tie_break, trace=trace)
+        plain = allocate(v, ROBOT, scaling=k, tie_break=tie_break)
+        assert (traced.gamma_AR, traced.gamma_AL, traced.zeta_f, traced.cost, traced.min_cost) == (
+            plain.gamma_AR, plain.gamma_AL, plain.zeta_f, plain.cost, plain.min_cost)  # fmt: skip
+        assert trace["tie_break"] is tie_break and trace["candidates"].shape[1] == 4
+        assert trace["j_min"] == pytest.approx(plain.min_cost, rel=1e-12, abs=1e-20)
+        if tie_break:
+            assert trace["band"] == pytest.approx(_band(trace["j_min"]), rel=1e-15)
+            assert trace["starts"][0][0] == "minimiser" and len(trace["per_start"]) == len(trace["starts"])
+            q = trace["returned"]
+            np.testing.assert_allclose([math.sqrt(max(q[0], 0)), math.sqrt(max(q[1], 0)), q[2]],
+                                       [plain.gamma_AR, plain.gamma_AL, plain.zeta_f], rtol=0, atol=1e-12)
+
+
 def test_tie_break_leaves_the_amplitude_bound_in_the_valley():
     """A beat of the slender-body variant's closed loop: the minimiser of (39) holds the right
     fin at the 40 deg bound at zeta_f = 2.7; within the 1 % band a smaller beat at zeta_max

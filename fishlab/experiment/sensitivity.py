@@ -99,7 +99,8 @@ class PerturbedPair:
         ``"backstepping"`` or ``"pid"``.
     seed : int
     delta : ndarray (6,)
-        ``perturbed.initial_state - reference.initial_state`` (m, m, rad, m/s, m/s, rad/s).
+        ``perturbed.initial_state - reference.initial_state`` (m, m, rad, m/s, m/s, rad/s), as
+        rounded to the states' floating-point numbers.
     reference, perturbed : Trial
         The trial from the seed's initial state, and the one from that state plus ``delta``.
     histories : tuple of dict or None
@@ -194,7 +195,8 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
         if not isinstance(ctrl, str):
             histories.append(ctrl.history_arrays())
     kept = tuple(histories) if histories else None
-    return PerturbedPair(controller, int(seed), d, trials[0], trials[1], kept, scaling, options)
+    actual = trials[1].initial_state - trials[0].initial_state
+    return PerturbedPair(controller, int(seed), actual, trials[0], trials[1], kept, scaling, options)
 
 
 # --- where and how fast the difference grows ------------------------------------------------------
@@ -512,7 +514,8 @@ def allocation_decision(v, robot: RobotParams | None = None, scaling=None, basin
         v=v, command=np.array([alloc.gamma_AR, alloc.gamma_AL, alloc.zeta_f]), cost=alloc.cost,
         j_min=float(trace["j_min"]), band=band, grid_node=tuple(int(x) for x in trace["grid_node"]),
         basin_costs=costs, gap=float(gap), basins_in_band=int(np.count_nonzero(costs <= band)),
-        winner=winner, zeta_bound=bound, tie_moved=not np.array_equal(returned, trace["minimiser"]),
+        winner=winner, zeta_bound=bound,
+        tie_moved=not np.allclose(returned, trace["minimiser"], rtol=0.0, atol=1e-12),
     )  # fmt: skip
 
 
@@ -628,8 +631,9 @@ def beat_response(robot: RobotParams, state, command_a, command_b, scaling=None,
     From ``state`` (6,), one beat with ``command_a`` and one with ``command_b`` (each
     ``(gamma_AR, gamma_AL, zeta_f)``) of the fin-resolved plant (``model="plant"``, eq. 7; fins on
     eq. 9, no walls) or of the averaged model (10) with ``scaling`` (``"averaged"``). Returns the
-    difference of the beats' final body velocities ``(v_cx, v_cy, omega_z)`` over ``T_p``, an
-    input difference in ``|.|_Q`` (eq. 39): for the averaged model about ``|u_b - u_a|_Q``.
+    difference of the beats' final body velocities ``(v_cx, v_cy, omega_z)`` over ``T_p``, in
+    the input units of (39) and its norm ``|.|_Q`` (the same measure for both models; the body's
+    damping within the beat makes it smaller than the input difference ``|u_b - u_a|_Q``).
     """
     if model not in ("plant", "averaged"):
         raise ValueError(f"beat_response: model must be 'plant' or 'averaged', got {model!r}")
@@ -649,23 +653,35 @@ def response_ratio(robot: RobotParams, state, command_a, command_b, scaling=None
     """The plant's :func:`beat_response` over the averaged model's for two commands: how much more
     (or less) the fin-resolved plant distinguishes them than the model the allocation (39) uses.
 
-    Commands closer than ``step`` (rad or -) are compared along their difference's direction
-    with a change of ``step`` (a linear response; tiny differences are below the integrator's
-    resolution), from ``command_a`` towards ``command_b`` (away from it if that leaves the bounds).
+    Commands closer than ``step`` (largest entry, rad or -) are compared as directional
+    derivatives along their difference: central differences ``command_a +- step d`` (``d`` the
+    difference scaled to a largest entry of 1), one-sided from ``command_a`` where that leaves
+    the bounds (tiny differences are below the integrators' resolution, and the central
+    difference removes the curvature of the valley, which would dominate a one-sided one).
     """
     a, b = np.asarray(command_a, dtype=float), np.asarray(command_b, dtype=float)
     d = b - a
     size = float(np.max(np.abs(d)))
     if size == 0.0:
         raise ValueError("response_ratio: the two commands are equal")
-    if size < step:
-        lo = np.array([0.0, 0.0, robot.zeta_min])
-        hi = np.array([robot.amplitude_max, robot.amplitude_max, robot.zeta_max])
-        b = a + step * d / size
-        if np.any(b < lo) or np.any(b > hi):
-            b = a - step * d / size
-    plant = beat_response(robot, state, a, b, model="plant")
-    model = beat_response(robot, state, a, b, scaling=scaling, model="averaged")
+    if size >= step:
+        plant = beat_response(robot, state, a, b, model="plant")
+        model = beat_response(robot, state, a, b, scaling=scaling, model="averaged")
+        return plant / model if model > 0 else math.inf
+    lo = np.array([0.0, 0.0, robot.zeta_min])
+    hi = np.array([robot.amplitude_max, robot.amplitude_max, robot.zeta_max])
+    up, down = a + step * d / size, a - step * d / size
+    inside = [bool(np.all(p >= lo) and np.all(p <= hi)) for p in (up, down)]
+    if all(inside):
+        ends = (down, up)
+    elif inside[0]:
+        ends = (a, up)
+    elif inside[1]:
+        ends = (down, a)
+    else:
+        raise ValueError("response_ratio: a change of step leaves the bounds either way; use a smaller step")
+    plant = beat_response(robot, state, *ends, model="plant")
+    model = beat_response(robot, state, *ends, scaling=scaling, model="averaged")
     return plant / model if model > 0 else math.inf
 
 
