@@ -246,3 +246,28 @@ def test_growth_decomposition_telescopes():
     first = sens.first_divergence_row(pair)
     assert first["step"] == row["first_divergence"]
     assert set(first["changed"]) <= set(sens.DECISIONS)
+
+
+def test_sensitivity_figures():
+    import matplotlib.pyplot as plt
+
+    from fishlab.viz.sensitivity import plot_divergence, plot_step_growth
+
+    base = np.tile([0.3, 0.2, 2.0], (4, 1))
+    ref = _trial(base, lambda t: 0.5 + 0.0 * t)
+    grown = _trial(base, lambda t: 0.5 + 1e-12 * np.exp(3 * t))
+    zero = np.zeros(6)
+    pairs = [sens.PerturbedPair(c, s, zero, ref, grown) for c in ("backstepping", "pid") for s in (0, 1)]
+    fig = plot_divergence(pairs, {"walls off": pairs[0], "PID": pairs[2]}, 1e-9, 1e-4)
+    left, right = fig.axes
+    assert len(left.lines) == 4 + 2 and len(right.lines) == 2 + 2  # the curves and the two levels
+    assert [t.get_text() for t in left.get_legend().get_texts()] == ["backstepping", "pid"]
+    with pytest.raises(ValueError, match="need"):
+        plot_divergence([], {}, 1e-9, 1e-4)
+    steps = {"t": np.arange(4.0), "position": np.array([1e-12, 1e-11, 0.0, 1e-3]), "v": np.ones(4),
+             "command": np.full(4, 1e-9)}  # fmt: skip
+    kinds = ("continuous", "jump", "continuous")
+    dec = sens.GrowthDecomposition(3, kinds, np.zeros(3), np.full(3, np.nan), 1.0)
+    fig = plot_step_growth(steps, dec, first_divergence=1)
+    assert len(fig.axes[0].lines) == 3 + 1 + 1  # three differences, one jump, the first divergence
+    plt.close("all")

@@ -48,3 +48,32 @@ def test_scaling_statistics_and_zn_tables():
             return [{"gain": "K_P1", "unit": "rad/m", "paper": 3.06, "zn": 76.5, "ratio": 0.04}]
 
     assert zn_markdown(Comparison()).splitlines()[2] == "| K_P1 | rad/m | 3.06 | 76.5 | 0.04 |"
+
+
+def test_sensitivity_tables():
+    import math
+
+    from fishlab.viz.tables import (
+        sensitivity_growth_markdown,
+        sensitivity_metrics_markdown,
+        sensitivity_spread_markdown,
+    )
+
+    keys = ("position_error_m", "orientation_error_deg", "steady_state_orientation_error_deg", "effort")
+    row = {"controller": "backstepping", "seed": 3}
+    for k in keys:
+        row |= {k: 1.0, f"{k}_perturbed": 1.25, f"{k}_change": 0.25}
+    text = sensitivity_metrics_markdown([row], "T")
+    assert "| backstepping | 3 | 1.0000 / 1.2500 (+0.2500) | 1.00 / 1.25 (+0.25) |" in text
+    growth = {"seed": 1, "first_divergence": 5, "changed": (), "soft_share": 0.998, "condition": 7.7e5,
+              "rate": 0.68, "doubling_time": 1.02, "steps": 34, "continuous_decades": 8.42,
+              "jump_decades": 1.16, "jumps": 1, "first_jump": None, "final": 0.0102}  # fmt: skip
+    line = sensitivity_growth_markdown([growth], "G").splitlines()[-1]
+    assert line == "| 1 | 5 | none | 1.00 | 7.7e+05 | 0.68 | 1.0 | 34 | 8.4 | 1.2 | 1 | - | 1.0e-02 |"
+    spread = {"controller": "pid", "metric": "effort", "seeds": 6, "seed_std": 0.92, "pair_std": 0.0,
+              "share": 0.0, "max_change": 0.0, "max_relative": 0.0, "share_low": math.nan,
+              "share_high": math.nan}  # fmt: skip
+    line = sensitivity_spread_markdown([spread], "S").splitlines()[-1]
+    assert line == "| pid | effort | 6 | 0.92 | 0 | 0.00 | 0 | 0.0 % |"
+    spread |= {"share_low": 0.0, "share_high": 0.5}
+    assert "| 0.00 [0.00, 0.50] |" in sensitivity_spread_markdown([spread], "S")

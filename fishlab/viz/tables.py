@@ -13,7 +13,10 @@ the notebooks save under ``results/tables/`` and :mod:`fishlab.reproduce` collec
 * :func:`zn_markdown` — the paper's PID gains against Ziegler-Nichols (notebook 05);
 * :func:`comparison_markdown` — the slender-body yaw variant's comparison, and
   :func:`scaling_statistics_markdown` — fit statistics of scaling files (notebook 08);
-* :func:`claims_map_markdown` — where each claim holds over the claims map (notebook 09).
+* :func:`claims_map_markdown` — where each claim holds over the claims map (notebook 09);
+* :func:`sensitivity_metrics_markdown`, :func:`sensitivity_growth_markdown`,
+  :func:`sensitivity_spread_markdown` — a 1e-12 m change of the initial state, its growth and what
+  it means for the spread over seeds (notebook 10).
 
 May import: the core, the pipelines and :mod:`fishlab.experiment` (tables only; no figures).
 """
@@ -37,6 +40,9 @@ __all__ = [
     "robustness_markdown",
     "rows_markdown",
     "scaling_statistics_markdown",
+    "sensitivity_growth_markdown",
+    "sensitivity_metrics_markdown",
+    "sensitivity_spread_markdown",
     "summary_markdown",
     "table1_markdown",
     "zn_markdown",
@@ -354,3 +360,65 @@ def claims_map_markdown(summary: Sequence[Mapping], results: Sequence, notes: st
     lines.append(rows_markdown(cell_rows, columns,
                                title="Every cell: reproduced? (backstepping / PID, means over the trials)"))
     return "\n".join(lines)
+
+
+# --- the loop's sensitivity (notebook 10) --------------------------------------------------------
+def sensitivity_metrics_markdown(rows: Sequence[Mapping], title: str) -> str:
+    """:func:`fishlab.experiment.sensitivity.metric_rows`: each metric in the trial from the seed's
+    initial state and in the one from that state moved by the perturbation, and the change."""
+
+    def pair(key, fmt):
+        def cell(r):
+            return f"{r[key]:{fmt}} / {r[key + '_perturbed']:{fmt}} ({r[key + '_change']:+{fmt}})"
+        return cell
+
+    metrics = {"position_error_m": ("position (m)", ".4f"), "orientation_error_deg": ("angle (deg)", ".2f"),
+               "steady_state_orientation_error_deg": ("steady angle (deg)", ".2f"),
+               "effort": ("effort (rad s)", ".1f")}  # fmt: skip
+    table = [{"controller": r["controller"], "seed": r["seed"],
+              **{k: pair(k, fmt)(r) for k, (_, fmt) in metrics.items()}} for r in rows]  # fmt: skip
+    columns = {"controller": "controller", "seed": "seed"} | {k: h for k, (h, _) in metrics.items()}
+    return rows_markdown(table, columns, title=title)
+
+
+def sensitivity_growth_markdown(rows: Sequence[Mapping], title: str) -> str:
+    """:func:`fishlab.experiment.sensitivity.growth_row` with the :func:`first_divergence_row` keys
+    ``changed``, ``soft_share`` and ``condition`` merged in: where and how fast a pair's
+    difference grows."""
+
+    def opt(fmt):
+        def cell(x):
+            missing = x is None or (isinstance(x, float) and not math.isfinite(x))
+            return "-" if missing else format(x, fmt)
+        return cell
+
+    columns = {"seed": "seed", "first_divergence": "first step > 1e-9", "changed": "decisions changed there",
+               "soft_share": "share along the valley", "condition": "cond. of (19)-(21)",
+               "rate": "growth rate (1/s)", "doubling_time": "doubling (s)", "steps": "steps to 1 mm",
+               "continuous_decades": "decades, continuous", "jump_decades": "decades, jumps",
+               "jumps": "jumps", "first_jump": "first jump (step)", "final": "at the end (m)"}  # fmt: skip
+    formats = {"changed": lambda c: ", ".join(c) if c else "none", "soft_share": opt(".2f"),
+               "condition": opt(".1e"), "rate": opt(".2f"), "doubling_time": opt(".1f"),
+               "continuous_decades": ".1f", "jump_decades": ".1f", "first_jump": opt("d"),
+               "first_divergence": opt("d"), "final": ".1e"}  # fmt: skip
+    return rows_markdown(rows, columns, title=title, formats=formats)
+
+
+def sensitivity_spread_markdown(rows: Sequence[Mapping], title: str) -> str:
+    """:func:`fishlab.experiment.sensitivity.spread_rows`: per metric the spread over seeds, the
+    part a perturbation alone reproduces, and its share of the variance (with its bootstrap
+    interval where the rows have one)."""
+
+    def share(r):
+        text = f"{r['share']:.2f}"
+        if "share_low" in r and math.isfinite(r["share_low"]):
+            text += f" [{r['share_low']:.2f}, {r['share_high']:.2f}]"
+        return text
+
+    table = [{**r, "share_text": share(r)} for r in rows]
+    columns = {"controller": "controller", "metric": "metric", "seeds": "seeds", "seed_std": "std over seeds",
+               "pair_std": "std from the perturbation", "share_text": "share of the variance (95 %)",
+               "max_change": "largest change", "max_relative": "largest relative change"}  # fmt: skip
+    formats = {"seed_std": ".3g", "pair_std": ".3g", "max_change": ".3g",
+               "max_relative": lambda x: f"{100 * x:.1f} %"}  # fmt: skip
+    return rows_markdown(table, columns, title=title, formats=formats)
