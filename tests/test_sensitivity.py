@@ -221,6 +221,11 @@ def test_perturbed_pair_runs_the_named_trial(robot):
     diff = sens.step_differences(pair)
     assert set(diff) == {"t", "position", "heading", "v", "u", "command", "allocation_gain"}
     assert diff["position"][0] == pytest.approx(sens.DEFAULT_SHIFT, rel=1e-3)  # the controller sees the shift
+    again = sens.perturbed_pair("backstepping", seed=1, duration=6.0, delta=-1e-9, reference=pair)
+    assert again.reference is pair.reference and again.histories[0] is pair.histories[0]
+    assert again.delta[0] == pytest.approx(-1e-9, rel=1e-6)
+    with pytest.raises(ValueError, match="other settings"):
+        sens.perturbed_pair("backstepping", seed=2, duration=6.0, reference=pair)
     pid = sens.perturbed_pair("pid", seed=1, duration=3.0, delta=np.full(6, 1e-12))
     assert pid.histories is None and pid.scaling is None
     with pytest.raises(ValueError, match="backstepping pair"):

@@ -110,6 +110,8 @@ class PerturbedPair:
         The scaling functions backstepping's allocation used (None: K = 1, or PID).
     allocation_options : dict
         Backstepping's allocation options (e.g. ``{"tie_break": False}``; empty: the default).
+    trial_kwargs : dict
+        The other arguments both trials were run with (:func:`perturbed_pair`).
     """
 
     controller: str
@@ -120,6 +122,7 @@ class PerturbedPair:
     histories: tuple[dict, dict] | None = None
     scaling: object = None
     allocation_options: dict = field(default_factory=dict)
+    trial_kwargs: dict = field(default_factory=dict)
 
     @property
     def trials(self) -> tuple[Trial, Trial]:
@@ -140,7 +143,8 @@ def _delta(delta) -> np.ndarray:
 
 
 def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAULT_SHIFT,
-                   allocation_options: dict | None = None, **trial_kwargs) -> PerturbedPair:  # fmt: skip
+                   allocation_options: dict | None = None, reference: PerturbedPair | None = None,
+                   **trial_kwargs) -> PerturbedPair:  # fmt: skip
     """Run ``controller`` from the seed's initial state and from that state plus ``delta``.
 
     Parameters
@@ -155,6 +159,9 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
     allocation_options : dict, optional
         Backstepping's allocation options (:class:`fishlab.control.Backstepping`), e.g.
         ``{"tie_break": False}``; default none (the paper's problem with decision 8's tie-break).
+    reference : PerturbedPair, optional
+        A pair of the same controller, seed, options and trial arguments whose reference trial
+        (and history) is reused instead of run again: the same pair with another ``delta``.
     **trial_kwargs
         Passed to :func:`fishlab.experiment.simulation.run_trial` (``duration``, ``loop``,
         ``scaling``, ``plant_model``, ...; not ``initial_state``).
@@ -188,7 +195,14 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
                             allocation_options=options or None)  # fmt: skip
 
     trials, histories = [], []
-    for shift in (None, d):
+    if reference is not None:
+        same = (reference.controller, reference.seed, reference.allocation_options, reference.trial_kwargs)
+        if same != (controller, int(seed), options, trial_kwargs):
+            raise ValueError("perturbed_pair: the reference pair was run with other settings")
+        trials.append(reference.reference)
+        if reference.histories is not None:
+            histories.append(reference.histories[0])
+    for shift in (None, d)[len(trials):]:
         ctrl = make()
         x0 = None if shift is None else trials[0].initial_state + shift
         trials.append(run_trial(ctrl, seed=seed, initial_state=x0, **trial_kwargs))
@@ -196,7 +210,8 @@ def perturbed_pair(controller: str = "backstepping", seed: int = 0, delta=DEFAUL
             histories.append(ctrl.history_arrays())
     kept = tuple(histories) if histories else None
     actual = trials[1].initial_state - trials[0].initial_state
-    return PerturbedPair(controller, int(seed), actual, trials[0], trials[1], kept, scaling, options)
+    return PerturbedPair(controller, int(seed), actual, trials[0], trials[1], kept, scaling, options,
+                         dict(trial_kwargs))  # fmt: skip
 
 
 # --- where and how fast the difference grows ------------------------------------------------------
