@@ -748,7 +748,8 @@ def proportionality(small: PerturbedPair, large: PerturbedPair, below: float = 1
 def share_interval(reference: Sequence[float], perturbed: Sequence[float], rng: np.random.Generator,
                    n: int = 2000, level: float = 0.95) -> tuple[float, float]:  # fmt: skip
     """Bootstrap ``level`` interval (percentiles) of :func:`variance_share`'s ``share``, resampling
-    the seeds (pairs) with ``rng`` (a numpy Generator); resamples with no spread are skipped."""
+    the seeds (pairs) with ``rng`` (a numpy Generator); resamples of fewer than two distinct seeds
+    (no spread to compare with) are skipped. With few seeds the interval is wide."""
     if not isinstance(rng, np.random.Generator):
         raise ValueError("share_interval: rng must be a numpy.random.Generator")
     a, b = np.asarray(reference, dtype=float), np.asarray(perturbed, dtype=float)
@@ -758,7 +759,7 @@ def share_interval(reference: Sequence[float], perturbed: Sequence[float], rng: 
     for _ in range(int(n)):
         i = rng.integers(0, a.size, a.size)
         var_total = float(np.var(a[i], ddof=1))
-        if var_total > 0:
+        if np.unique(i).size >= 2 and var_total > 0:
             shares.append(float(np.mean((a[i] - b[i]) ** 2) / 2.0) / var_total)
     if not shares:
         return math.nan, math.nan
