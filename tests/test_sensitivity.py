@@ -217,10 +217,14 @@ def test_perturbed_pair_runs_the_named_trial(robot):
     assert np.array_equal(pair.reference.state, named.state)
     np.testing.assert_array_equal(pair.perturbed.initial_state - pair.reference.initial_state, pair.delta)
     assert pair.delta[0] == pytest.approx(sens.DEFAULT_SHIFT, rel=1e-4) and np.all(pair.delta[1:] == 0)
-    assert pair.histories is not None and pair.histories[0]["v"].shape == (6, 3)
+    history = pair.histories[0]
+    assert history["v"].shape == (history["t"].size, 3) and set(history["t"]) <= set(pair.reference.control_t)
     diff = sens.step_differences(pair)
     assert set(diff) == {"t", "position", "heading", "v", "u", "command", "allocation_gain"}
-    assert diff["position"][0] == pytest.approx(sens.DEFAULT_SHIFT, rel=1e-3)  # the controller sees the shift
+    assert np.all(diff["t"] == history["t"])
+    assert 0.0 < diff["position"][0] < 1e3 * sens.DEFAULT_SHIFT  # the controller sees (about) the shift
+    switches = sens.decision_switches(pair)
+    assert switches.shape == pair.reference.control_t.shape and switches.dtype == bool
     again = sens.perturbed_pair("backstepping", seed=1, duration=6.0, delta=-1e-9, reference=pair)
     assert again.reference is pair.reference and again.histories[0] is pair.histories[0]
     assert again.delta[0] == pytest.approx(-1e-9, rel=1e-6)

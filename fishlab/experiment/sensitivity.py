@@ -59,6 +59,7 @@ __all__ = [
     "AllocationDecision",
     "allocation_decision",
     "decision_changes",
+    "decision_switches",
     "near_tie_census",
     "allocation_path",
     "input_jacobian",
@@ -532,6 +533,23 @@ def allocation_decision(v, robot: RobotParams | None = None, scaling=None, basin
         winner=winner, zeta_bound=bound,
         tie_moved=not np.allclose(returned, trace["minimiser"], rtol=0.0, atol=1e-12),
     )  # fmt: skip
+
+
+def decision_switches(pair: PerturbedPair, ignore: Sequence[str] = ("grid_node",)) -> np.ndarray:
+    """Per control step of a backstepping pair (shape (m,), aligned with ``control_t``): whether
+    the two trials' allocations differ in a decision of :data:`DECISIONS` other than ``ignore``
+    (default: any but the grid node, which changes with every small change of the target and
+    need not change the answer). False at steps where the controller did not run."""
+    if pair.histories is None:
+        raise ValueError("decision_switches: needs a backstepping pair (the controller's history)")
+    a = pair.reference
+    out = np.zeros(a.control_t.size, dtype=bool)
+    rows = np.searchsorted(a.control_t, pair.histories[0]["t"])
+    if not np.array_equal(pair.histories[0]["t"], pair.histories[1]["t"]):
+        raise ValueError("decision_switches: the two trials' controllers ran at different steps")
+    for k, da, db in zip(rows, trial_decisions(pair, 0), trial_decisions(pair, 1), strict=True):
+        out[k] = bool(set(decision_changes(da, db)) - set(ignore))
+    return out
 
 
 def decision_changes(a: AllocationDecision, b: AllocationDecision) -> tuple[str, ...]:
