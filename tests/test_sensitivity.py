@@ -77,6 +77,7 @@ def test_proportionality_of_synthetic_pairs():
     large = sens.PerturbedPair("backstepping", 0, zero, ref, _trial(base, lambda t: 0.5 + 1e-7 * np.exp(t)))
     ratio, steps = sens.proportionality(small, large, below=1e-5)
     assert ratio == pytest.approx(100.0, rel=1e-6) and steps == 4
+    assert sens.proportionality(small, large, below=1e-5, until=2)[1] == 2
     with pytest.raises(ValueError, match="share controller and seed"):
         sens.proportionality(small, sens.PerturbedPair("pid", 0, zero, ref, ref))
 

@@ -744,19 +744,23 @@ def variance_share(reference: Sequence[float], perturbed: Sequence[float]) -> di
     }
 
 
-def proportionality(small: PerturbedPair, large: PerturbedPair, below: float = 1e-5) -> tuple[float, int]:
+def proportionality(small: PerturbedPair, large: PerturbedPair, below: float = 1e-5,
+                    until: int | None = None) -> tuple[float, int]:  # fmt: skip
     """Whether two pairs of one seed, with perturbations of different size, diverge in proportion.
 
-    Returns ``(median ratio, steps)``: the median over the control steps at which the larger
-    pair's :func:`beat_divergence` is still below ``below`` (m) of the ratio of the two pairs'
-    beat divergences, and how many steps that is. A linear (tangent) growth gives the ratio of
-    the perturbations, ``|delta_large| / |delta_small|``; a jump would not.
+    Returns ``(median ratio, steps)``: the median over the control steps before the larger
+    pair's :func:`beat_divergence` reaches ``below`` (m), and before step ``until`` (e.g. the
+    first jump of the allocation in either pair, :class:`GrowthDecomposition`), of the ratio of
+    the two pairs' beat divergences, and how many steps that is. A linear (tangent) growth gives
+    the ratio of the perturbations, ``|delta_large| / |delta_small|``; a jump would not.
     """
     if small.seed != large.seed or small.controller != large.controller:
         raise ValueError("proportionality: the pairs must share controller and seed")
     d_small, d_large = beat_divergence(*small.trials), beat_divergence(*large.trials)
     reached = np.nonzero(d_large >= below)[0]
     stop = int(reached[0]) if reached.size else d_large.size
+    if until is not None:
+        stop = min(stop, int(until))
     ok = d_small[:stop] > 0
     if not ok.any():
         return math.nan, 0
