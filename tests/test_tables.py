@@ -67,9 +67,10 @@ def test_sensitivity_tables():
     assert "| backstepping | 3 | 1.0000 / 1.2500 (+0.2500) | 1.00 / 1.25 (+0.25) |" in text
     growth = {"seed": 1, "first_divergence": 5, "changed": (), "soft_share": 0.998, "condition": 7.7e5,
               "rate": 0.68, "doubling_time": 1.02, "steps": 34, "continuous_decades": 8.42,
-              "jump_decades": 1.16, "jumps": 1, "first_jump": None, "final": 0.0102}  # fmt: skip
+              "jump_decades": 1.16, "jumps": 1, "first_jump": None, "final": 0.0102,
+              "continuous_rate": math.nan}  # fmt: skip
     line = sensitivity_growth_markdown([growth], "G").splitlines()[-1]
-    assert line == "| 1 | 5 | none | 1.00 | 7.7e+05 | 0.68 | 1.0 | 34 | 8.4 | 1.2 | 1 | - | 1.0e-02 |"
+    assert line == "| 1 | 5 | none | 1.00 | 7.7e+05 | 0.68 | 1.0 | 34 | - | 8.4 | 1.2 | 1 | - | 1.0e-02 |"
     spread = {"controller": "pid", "metric": "effort", "seeds": 6, "seed_std": 0.92, "pair_std": 0.0,
               "share": 0.0, "max_change": 0.0, "max_relative": 0.0, "share_low": math.nan,
               "share_high": math.nan}  # fmt: skip

@@ -394,11 +394,13 @@ def sensitivity_growth_markdown(rows: Sequence[Mapping], title: str) -> str:
 
     columns = {"seed": "seed", "first_divergence": "first step > 1e-9", "changed": "decisions changed there",
                "soft_share": "share along the valley", "condition": "cond. of (19)-(21)",
-               "rate": "growth rate (1/s)", "doubling_time": "doubling (s)", "steps": "steps to 1 mm",
-               "continuous_decades": "decades, continuous", "jump_decades": "decades, jumps",
+               "rate": "growth rate, fit (1/s)", "doubling_time": "doubling (s)", "steps": "steps to 1 mm",
+               "continuous_rate": "rate, continuous steps (1/s)", "continuous_decades": "decades, continuous",
+               "jump_decades": "decades, jumps",
                "jumps": "jumps", "first_jump": "first jump (step)", "final": "at the end (m)"}  # fmt: skip
     formats = {"changed": lambda c: ", ".join(c) if c else "none", "soft_share": opt(".2f"),
                "condition": opt(".1e"), "rate": opt(".2f"), "doubling_time": opt(".1f"),
+               "continuous_rate": opt(".2f"),
                "continuous_decades": ".1f", "jump_decades": ".1f", "first_jump": opt("d"),
                "first_divergence": opt("d"), "final": ".1e"}  # fmt: skip
     return rows_markdown(rows, columns, title=title, formats=formats)
