@@ -54,7 +54,8 @@ def plot_step_growth(steps: Mapping[str, np.ndarray], decomposition: GrowthDecom
     """One pair's difference through each control step
     (:func:`fishlab.experiment.sensitivity.step_differences`): the controller's input position (m),
     the nominal inputs ``|dv|_Q`` and the commands (rad or -), log scale, with the allocation's
-    jumps (:class:`GrowthDecomposition`) and the first divergence marked."""
+    jumps (:class:`GrowthDecomposition`) and the first divergence marked; the time axis shows the
+    growth until saturation and as long again after it."""
     from fishlab.viz.style import COLORS, new_figure
 
     fig, ax = new_figure("single")
@@ -74,6 +75,8 @@ def plot_step_growth(steps: Mapping[str, np.ndarray], decomposition: GrowthDecom
                    label="first command difference > 1e-9")  # fmt: skip
     ax.axvspan(decomposition.steps * t_s, t[-1] if t.size else decomposition.steps * t_s, color="0.92",
                lw=0, label="after saturation")  # fmt: skip
+    t_end = float(t[-1]) if t.size else decomposition.steps * t_s
+    ax.set_xlim(0.0, min(t_end, 2.0 * decomposition.steps * t_s + 10.0))  # the growth, and some of the rest
     ax.set(xlabel="control step t_k (s)", ylabel="difference between the two trials")
     ax.legend(fontsize=6, loc="lower right")
     return fig
