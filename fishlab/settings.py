@@ -20,8 +20,8 @@ from pathlib import Path
 from fishlab.config import Bound, check_bounds, read_toml_strict, schema_keys
 from fishlab.params import ParameterError, data_path
 
-__all__ = ["ExperimentConfig", "LoopOptions", "FEEDBACK_MODES", "SAMPLING_MODES", "experiment_config",
-           "PAPER_SEGMENT_COUNT"]  # fmt: skip
+__all__ = ["ExperimentConfig", "LoopOptions", "ClaimsSettings", "FEEDBACK_MODES", "SAMPLING_MODES",
+           "experiment_config", "PAPER_SEGMENT_COUNT"]  # fmt: skip
 
 #: What the controllers are given (:class:`LoopOptions` ``feedback``).
 FEEDBACK_MODES = ("beat_average", "beat_average_velocity", "instantaneous")
@@ -116,6 +116,104 @@ class LoopOptions:
                  "walls" if self.walls else "no walls", "servos" if self.servo_model else "eq. (9) fins"]
         return ", ".join(parts)
 
+# [claims]: how the claims of notebook 06 are decided (docs/design.md, decision 13)
+_CLAIMS_KEYS = {"trials": "trials", "trials_fast": "trials_fast", "development_seeds": "development_seeds",
+                "block_a_first_seed": "block_a_seed", "block_b_first_seed": "block_b_seed",
+                "confidence": "confidence", "resamples": "resamples", "bootstrap_seed": "bootstrap_seed"}
+_CLAIMS_BOUNDS = {
+    "trials": Bound(20, 10000, integer=True), "trials_fast": Bound(2, 10000, integer=True),
+    "development_seeds": Bound(0, 2**31, integer=True), "block_a_seed": Bound(0, 2**31, integer=True),
+    "block_b_seed": Bound(0, 2**31, integer=True), "confidence": Bound(0.5, 1, lo_open=True, hi_open=True),
+    "resamples": Bound(999, 10**6, integer=True), "bootstrap_seed": Bound(0, 2**63, integer=True),
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class ClaimsSettings:
+    """How the claims of section IV-B are decided (``[claims]`` of ``data/experiment.toml``;
+    docs/design.md, decision 13; :mod:`fishlab.experiment.uncertainty`). Frozen.
+
+    The seed rule: block A is the ``trials`` consecutive seeds from ``block_a_seed``, block B the
+    ``trials`` consecutive seeds from ``block_b_seed``; the two blocks are disjoint from each other
+    and from the development seeds ``0 .. development_seeds - 1``.
+
+    Attributes
+    ----------
+    trials : int
+        Trials per block and controller (>= 20).
+    trials_fast : int
+        The same under ``FISHLAB_FAST=1`` (>= 2, <= ``trials``): the first seeds of each block.
+    development_seeds : int
+        Seeds ``0 .. development_seeds - 1`` were used while the project was developed; no block
+        may contain one.
+    block_a_seed, block_b_seed : int
+        First seed of block A (the claims table) and of block B (the check).
+    confidence : float
+        Confidence level of the bootstrap intervals, in (0.5, 1).
+    resamples : int
+        Bootstrap resamples per interval.
+    bootstrap_seed : int
+        Seed of the bootstrap's ``numpy.random.Generator``.
+    source : str
+        Where the values came from (error messages).
+    """
+
+    trials: int
+    trials_fast: int
+    development_seeds: int
+    block_a_seed: int
+    block_b_seed: int
+    confidence: float
+    resamples: int
+    bootstrap_seed: int
+    source: str = "<ClaimsSettings>"
+
+    def __post_init__(self):
+        where = {name: f"[claims] {key}" for key, name in _CLAIMS_KEYS.items()}
+        values = {}
+        for name in _CLAIMS_KEYS.values():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ParameterError(f"{self.source}: {where[name]} = {value!r} must be a finite number")
+            values[name] = value
+        check_bounds(self.source, values, _CLAIMS_BOUNDS, where)
+        for name in _CLAIMS_KEYS.values():
+            if name != "confidence":
+                object.__setattr__(self, name, int(getattr(self, name)))
+        object.__setattr__(self, "confidence", float(self.confidence))
+
+        def fail(name, bound):
+            raise ParameterError(f"{self.source}: {where[name]} = {getattr(self, name)!r} {bound}")
+
+        if self.trials_fast > self.trials:
+            fail("trials_fast", f"must be <= [claims] trials = {self.trials}")
+        for name in ("block_a_seed", "block_b_seed"):
+            if getattr(self, name) < self.development_seeds:
+                fail(name, f"must be >= [claims] development_seeds = {self.development_seeds} (the seeds "
+                           f"0 .. {self.development_seeds - 1} the project was developed on)")
+        a, b = self.block_a_seed, self.block_b_seed
+        if a < b + self.trials and b < a + self.trials:
+            fail("block_b_seed", f"must keep block B (seeds {b} .. {b + self.trials - 1}) disjoint from "
+                                 f"block A (seeds {a} .. {a + self.trials - 1})")
+
+    def trials_per_block(self, fast: bool = False) -> int:
+        """``trials_fast`` when ``fast`` (``FISHLAB_FAST=1``), else ``trials``."""
+        return self.trials_fast if fast else self.trials
+
+    def seeds(self, block: str, fast: bool = False) -> tuple[int, ...]:
+        """The seeds of ``block`` (``"A"`` or ``"B"``): :meth:`trials_per_block` consecutive
+        seeds from its first seed."""
+        if block not in ("A", "B"):
+            raise ValueError(f"ClaimsSettings.seeds: block must be 'A' or 'B', got {block!r}")
+        first = self.block_a_seed if block == "A" else self.block_b_seed
+        return tuple(range(first, first + self.trials_per_block(fast)))
+
+    @classmethod
+    def default(cls) -> ClaimsSettings:
+        """``[claims]`` of ``data/experiment.toml``."""
+        return ExperimentConfig.default().claims
+
+
 #: Number of ``[paper_segment_N]`` sections (the five velocity steps of section IV-B).
 PAPER_SEGMENT_COUNT = 5
 
@@ -208,6 +306,7 @@ class ExperimentConfig:
     steady_state_window : s.  bound_tolerance : rad (fins at the amplitude bound).  trials : -.
     scaling_min_heldout_r2 : -, the held-out R^2 a scaling function needs to enter the controllers
         (``fishlab.scaling.controller_scaling``; the others are the printed form, K = 1).
+    claims : ClaimsSettings, ``[claims]``: the seed blocks and the bootstrap of the claims.
     The camera (frame rate, noise, dropouts) is :class:`fishlab.identification.observer.CameraModel`.
     source : str, the file the values came from.
     """
@@ -254,6 +353,7 @@ class ExperimentConfig:
     scaling_min_heldout_r2: float
     loop: LoopOptions
     loop_paper_literal: LoopOptions
+    claims: ClaimsSettings
     source: str = "<ExperimentConfig>"
 
     def __post_init__(self):
@@ -264,7 +364,7 @@ class ExperimentConfig:
             raise ParameterError(f"{self.source}: [{sec}] {key} = {shown!r} {bound}")
 
         for f in fields(self):
-            if f.name in ("source", "loop", "loop_paper_literal"):
+            if f.name in ("source", "loop", "loop_paper_literal", "claims"):
                 continue
             if not math.isfinite(getattr(self, f.name)):
                 fail(f.name, "must be finite")
@@ -303,6 +403,7 @@ class ExperimentConfig:
 
         kinds = {sec: dict.fromkeys(keys, float) for sec, keys in _SCHEMA.items()}
         kinds |= {sec: dict(_LOOP_KEYS) for sec in _LOOP_SECTIONS.values()}
+        kinds["claims"] = dict.fromkeys(_CLAIMS_KEYS, float)
         table = read_toml_strict(Path(path), kinds)
         values = {name: float(table[sec][key]) for sec, keys in _SCHEMA.items() for key, name in keys.items()}
         raw = dict(values)
@@ -315,7 +416,9 @@ class ExperimentConfig:
             loops["loop" if name == "default" else "loop_paper_literal"] = LoopOptions(
                 t["feedback"], t["sampling"], t["latency"], t["walls"], t["servo_model"],
                 source=f"{path}: [{sec}]")
-        config = cls(**values, **loops, source=str(path))
+        claims = ClaimsSettings(**{name: table["claims"][key] for key, name in _CLAIMS_KEYS.items()},
+                                source=str(path))
+        config = cls(**values, **loops, claims=claims, source=str(path))
         check_bounds(path, raw, _BOUNDS, schema_keys(_SCHEMA))
         return config
 

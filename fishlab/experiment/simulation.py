@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fishlab.control import PID, Backstepping
+from fishlab.control.allocation import AllocationSettings
 from fishlab.control.common import Controller, FinCommand
 from fishlab.hardware.camera import SyntheticCamera
 from fishlab.hardware.vision import MarkerTracker, Pose
@@ -158,12 +159,15 @@ def resolve_scaling(scaling=DEFAULT_SCALING):
 
 
 def make_controller(name: str, robot: RobotParams, scaling=None, solver: str = "fast", gains=None,
-                    sample_time: float = 1.0) -> Controller:  # fmt: skip
-    """``fishlab.control.Backstepping`` or ``fishlab.control.PID`` by name, built for ``robot``."""
+                    sample_time: float = 1.0, allocation=None) -> Controller:  # fmt: skip
+    """``fishlab.control.Backstepping`` or ``fishlab.control.PID`` by name, built for ``robot``;
+    ``allocation``: the backstepping allocation's :class:`AllocationSettings` (None: the file's)."""
     if name not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS} or a Controller instance, got {name!r}")
     if name == "backstepping":
-        return Backstepping(robot, gains=gains, scaling=scaling, solver=solver, sample_time=sample_time)
+        options = None if allocation is None else {"settings": allocation}
+        return Backstepping(robot, gains=gains, scaling=scaling, solver=solver, sample_time=sample_time,
+                            allocation_options=options)  # fmt: skip
     return PID(robot, gains=gains, sample_time=sample_time)
 
 
@@ -471,6 +475,7 @@ def run_trial(
     walls: WallParams | None = None,
     servo: ServoParams | None = None,
     blade: str = "full",
+    allocation: AllocationSettings | None = None,
 ) -> Trial:
     """Run one closed-loop trial on the fin-resolved plant (see the module docstring).
 
@@ -522,6 +527,10 @@ def run_trial(
         docs/design.md, decision 4) includes the body's motion ``V_b + omega x p(r)`` in each
         span element's normal velocity, ``"reduced"`` only the fin's rotation ``-r gdot`` (the
         form whose averages are (11)-(13), decision 3). Ignored by ``plant_model="averaged"``.
+    allocation : AllocationSettings, optional
+        The backstepping allocation's settings (default ``data/allocation.toml``), e.g.
+        ``AllocationSettings.default().with_overrides({"tie_break.rel_tol": 0.05})``; ignored by
+        the PID (it has no allocation).
 
     Returns
     -------
@@ -566,7 +575,9 @@ def run_trial(
         name = controller
         scaling_obj, scaling_name = resolve_scaling(scaling)
         kind = scaling_kind(scaling) if name == "backstepping" else "none"  # PID uses no model
-        ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s)
+        if allocation is not None and not isinstance(allocation, AllocationSettings):
+            raise ValueError(f"allocation must be an AllocationSettings, got {type(allocation).__name__}")
+        ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s, allocation)
     else:
         if not (hasattr(controller, "step") and hasattr(controller, "reset")):
             raise ValueError("controller must be a name in CONTROLLERS or have reset() and step()")

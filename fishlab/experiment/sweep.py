@@ -45,7 +45,9 @@ Each row is the spec's fields (:meth:`TrialSpec.to_dict`), ``key`` (the cache ke
 ``steady_state_orientation_error_deg``, ``fins_at_bound_fraction`` and ``wall_contact_s``),
 ``late_orientation_error_deg`` (the orientation error averaged over ``t >= 150 s``, deg, NaN for
 shorter trials: :meth:`Trial.orientation_error_after_deg`, claim (f) of
-:mod:`fishlab.experiment.claims`), ``wall_time_s`` (the task's wall-clock time) and ``error``
+:mod:`fishlab.experiment.claims`), ``outside_tank`` (the fraction of the frames with the robot's
+centre outside the tank, :func:`outside_tank_fraction`; possible only without walls),
+``wall_time_s`` (the task's wall-clock time) and ``error``
 (None, or ``"Type: message"`` when the trial raised; its metrics are then NaN).
 
 The cache
@@ -96,7 +98,7 @@ import numpy as np
 from fishlab.config import DATA_DIR, ParameterError, results_root
 from fishlab.experiment.simulation import CONTROLLERS, PLANT_MODELS, Trial, run_trial
 from fishlab.metrics import EXTRA_METRIC_KEYS, HEADING_STEP_TIME, METRIC_KEYS
-from fishlab.settings import LoopOptions
+from fishlab.settings import ExperimentConfig, LoopOptions
 
 __all__ = [
     "REFERENCES",
@@ -109,6 +111,8 @@ __all__ = [
     "SweepCache",
     "run_sweep",
     "trial_row",
+    "outside_tank_fraction",
+    "loop_overrides",
     "grid",
     "load_sweep",
     "summarise",
@@ -134,7 +138,8 @@ SCALINGS = ("identified", "unit")
 #: Row keys that are wall-clock measurements (not reproducible; left out of determinism checks).
 TIMING_KEYS = ("solve_time_s", "wall_time_s")
 #: Row keys after the spec's fields, in order.
-ROW_KEYS = ("key", *METRIC_KEYS, *EXTRA_METRIC_KEYS, "late_orientation_error_deg", "wall_time_s", "error")
+ROW_KEYS = ("key", *METRIC_KEYS, *EXTRA_METRIC_KEYS, "late_orientation_error_deg", "outside_tank",
+            "wall_time_s", "error")  # fmt: skip
 #: Bases of a spec's loop options (``loop={"base": ...}``): the ``[loop]`` and ``[loop_paper_literal]``
 #: loops of ``data/experiment.toml`` (:meth:`LoopOptions.default`, :meth:`LoopOptions.paper_literal`).
 LOOP_BASES = ("default", "paper_literal")
@@ -144,7 +149,7 @@ _LOOP_FIELDS = tuple(f.name for f in dataclasses.fields(LoopOptions) if f.name !
 # arguments are loop options too, passed through)
 _SPEC_OWNED = ("controller", "reference", "seed", "duration", "robot", "scaling", "initial_state",
                "plant_robot", "plant_model", "gains", "camera", "config", "loop", "walls",
-               "servo")  # fmt: skip
+               "servo", "allocation")  # fmt: skip
 
 
 # --- the spec of one trial ------------------------------------------------------------------------
@@ -176,6 +181,16 @@ def _loop_keys() -> tuple[str, ...]:
     :func:`run_trial`'s other plain keyword arguments."""
     params = inspect.signature(run_trial).parameters
     return ("base", *_LOOP_FIELDS, *(name for name in params if name not in _SPEC_OWNED))
+
+
+def loop_overrides(loop: LoopOptions) -> dict[str, object]:
+    """A spec's ``loop`` mapping for ``loop``: the :class:`LoopOptions` fields in which it differs
+    from the default loop (``[loop]``; empty for the default loop itself)."""
+    if not isinstance(loop, LoopOptions):
+        raise ValueError(f"loop_overrides: expected a LoopOptions, got {type(loop).__name__}")
+    default = LoopOptions.default()
+    return {name: getattr(loop, name) for name in _LOOP_FIELDS
+            if getattr(loop, name) != getattr(default, name)}  # fmt: skip
 
 
 def _loop_kwargs(loop: tuple) -> dict[str, object]:
@@ -235,6 +250,14 @@ class TrialSpec:
         (``feedback``, ``sampling``, ``latency_s`` in s, ``walls``, ``servo_model``), and
         :func:`run_trial`'s other plain options (``measurement``, ``solver``,
         ``observer_epsilon``), e.g. ``{"walls": False, "latency_s": 0.35}``.
+    allocation : mapping
+        Overrides of ``data/allocation.toml`` for the backstepping allocation,
+        ``{"section.key": number}``, e.g. ``{"tie_break.rel_tol": 0.05}``
+        (:meth:`fishlab.control.allocation.AllocationSettings.with_overrides`); the PID has no
+        allocation and ignores them.
+    servo_voltage : float or None
+        V, the servos' supply voltage (:meth:`fishlab.model.ServoParams.default`); None: the file's
+        (``data/plant.toml``).
     """
 
     controller: str
@@ -248,6 +271,8 @@ class TrialSpec:
     gamma0_deg: float | None = None
     plant: str = "plant"
     loop: tuple[tuple[str, object], ...] = field(default_factory=dict)
+    allocation: tuple[tuple[str, float], ...] = field(default_factory=dict)
+    servo_voltage: float | None = None
 
     def __post_init__(self):
         def put(name, value):
@@ -259,7 +284,7 @@ class TrialSpec:
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise ValueError(f"TrialSpec.seed must be a non-negative integer, got {self.seed!r}")
         put("seed", seed)
-        for name, low in (("duration", 0.0), ("gamma0_deg", 0.0)):
+        for name, low in (("duration", 0.0), ("gamma0_deg", 0.0), ("servo_voltage", 0.0)):
             value = getattr(self, name)
             if value is None:
                 continue
@@ -284,7 +309,7 @@ class TrialSpec:
         if not isinstance(scaling, str) or not scaling:
             raise ValueError(f"TrialSpec.scaling must be a name, a file path or None, got {scaling!r}")
         put("scaling", "identified" if scaling == "default" else scaling)
-        for name in ("robot", "plant_robot", "gains"):
+        for name in ("robot", "plant_robot", "gains", "allocation"):
             put(name, _frozen_items(getattr(self, name), name, numbers_only=True))
         put("loop", _frozen_items(self.loop, "loop", numbers_only=False))
         for key, _ in self.loop:
@@ -355,6 +380,10 @@ class TrialSpec:
             _plant_robot(robot, self.plant_robot)
         if self.gains:
             _gains(self.controller, self.gains)
+        if self.allocation:
+            _allocation(self.allocation)
+        if self.servo_voltage is not None:
+            _servo(self.servo_voltage)
         _loop_kwargs(self.loop)
         return self
 
@@ -376,6 +405,10 @@ class TrialSpec:
             kwargs["plant_robot"] = _plant_robot(robot, self.plant_robot)
         if self.gains:
             kwargs["gains"] = _gains(self.controller, self.gains)
+        if self.allocation:
+            kwargs["allocation"] = _allocation(self.allocation)
+        if self.servo_voltage is not None:
+            kwargs["servo"] = _servo(self.servo_voltage)
         kwargs.update(_loop_kwargs(self.loop))
         return kwargs
 
@@ -400,6 +433,20 @@ def _robot(overrides: tuple, gamma0_deg: float | None):
 @lru_cache(maxsize=256)
 def _plant_robot(robot, overrides: tuple):
     return robot.with_overrides(dict(overrides))
+
+
+@lru_cache(maxsize=64)
+def _allocation(overrides: tuple):
+    from fishlab.control.allocation import AllocationSettings
+
+    return AllocationSettings.default().with_overrides(dict(overrides))
+
+
+@lru_cache(maxsize=16)
+def _servo(volts: float):
+    from fishlab.model import ServoParams
+
+    return ServoParams.default(supply_voltage=volts)
 
 
 def _toml_value(value) -> str:
@@ -445,8 +492,17 @@ def trial_row(spec: TrialSpec, trial: Trial, key: str = "", wall_time: float | N
     """The row of a finished trial (see the module docstring)."""
     values = {k: float(v) for k, v in trial.metrics().items()}
     values["late_orientation_error_deg"] = trial.orientation_error_after_deg(HEADING_STEP_TIME)
+    values["outside_tank"] = outside_tank_fraction(trial)
     wall = trial.wall_time if wall_time is None else wall_time
     return spec.to_dict() | {"key": key} | values | {"wall_time_s": float(wall), "error": None}
+
+
+def outside_tank_fraction(trial: Trial, config: ExperimentConfig | None = None) -> float:
+    """The fraction of ``trial``'s frames with the robot's centre outside the tank
+    (``[0, L] x [0, W]``, ``data/camera.toml`` [tank]); 0 with walls."""
+    cfg = ExperimentConfig.default() if config is None else config
+    X, Y = trial.state[:, 0], trial.state[:, 1]
+    return float(np.mean((X < 0) | (X > cfg.tank_length) | (Y < 0) | (Y > cfg.tank_width)))
 
 
 def _error_row(spec: TrialSpec, key: str, error: str, wall_time: float) -> dict:
@@ -775,8 +831,8 @@ def _run_distributed(payloads, scheduler, retries, progress, finished, task=None
 
 
 # --- grids and sweep files -------------------------------------------------------------------------
-_MAPPING_FIELDS = ("robot", "plant_robot", "gains", "loop")
-_SCALAR_FIELDS = ("duration", "reference", "scaling", "gamma0_deg", "plant")
+_MAPPING_FIELDS = ("robot", "plant_robot", "gains", "loop", "allocation")
+_SCALAR_FIELDS = ("duration", "reference", "scaling", "gamma0_deg", "plant", "servo_voltage")
 
 
 def grid(controllers, seeds, axes: Mapping[str, Iterable] | None = None, **fixed) -> list[TrialSpec]:
@@ -836,7 +892,7 @@ def _product(values: list[list]):
 
 _SWEEP_KEYS = {"name": str, "controllers": list, "seeds": list, "duration": float, "reference": str,
                "scaling": str, "gamma0_deg": float, "plant": str, "robot": dict, "plant_robot": dict,
-               "gains": dict, "loop": dict}  # fmt: skip
+               "gains": dict, "loop": dict, "allocation": dict, "servo_voltage": float}  # fmt: skip
 
 
 def load_sweep(path) -> tuple[str, list[TrialSpec]]:
@@ -844,9 +900,9 @@ def load_sweep(path) -> tuple[str, list[TrialSpec]]:
 
     Sections: ``[sweep]`` with ``controllers`` and ``seeds`` (lists, required), ``name`` (default:
     the file's stem) and any fixed :class:`TrialSpec` field (``duration``, ``reference``,
-    ``scaling``, ``gamma0_deg``, ``plant``, and the tables ``robot``, ``plant_robot``, ``gains``,
-    ``loop``); ``[axes]`` (optional): ``name = [values]`` as in :func:`grid`. The specs are
-    :func:`grid`'s.
+    ``scaling``, ``gamma0_deg``, ``plant``, ``servo_voltage``, and the tables ``robot``,
+    ``plant_robot``, ``gains``, ``loop``, ``allocation``); ``[axes]`` (optional): ``name =
+    [values]`` as in :func:`grid`. The specs are :func:`grid`'s.
 
     Raises
     ------

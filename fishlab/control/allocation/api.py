@@ -38,6 +38,7 @@ def allocate(
     seed: int | None = None,
     tie_break: bool = True,
     bias: str = "fixed",
+    settings: AllocationSettings | None = None,
 ) -> Allocation:
     """Fin parameters whose inputs best match the nominal inputs ``v``: problem (39).
 
@@ -70,6 +71,10 @@ def allocate(
         variables too (each sweep inside the servo range), with the untruncated averaged forces
         and K = 1 (``scaling`` must be None); its own solver (``solver`` must be "fast"); the
         result carries ``gamma0R``, ``gamma0L``.
+    settings : AllocationSettings or None
+        The solvers' settings; None: :meth:`AllocationSettings.default` (``data/allocation.toml``).
+        E.g. ``AllocationSettings.default().with_overrides({"tie_break.rel_tol": 0.05})`` for
+        another tie-break band.
 
     Returns
     -------
@@ -84,7 +89,9 @@ def allocate(
     """
     t_start = time.perf_counter()
     v = check_target(v)
-    settings = AllocationSettings.default()
+    settings = AllocationSettings.default() if settings is None else settings
+    if not isinstance(settings, AllocationSettings):
+        raise ValueError(f"allocate: settings must be an AllocationSettings, got {type(settings).__name__}")
     w = check_weights(weights, settings)
     if solver not in SOLVERS:
         raise ValueError(f"allocate: solver must be one of {SOLVERS}, got {solver!r}")

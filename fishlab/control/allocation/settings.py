@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -194,6 +194,25 @@ class AllocationSettings:
         if _DEFAULT_SETTINGS is None:
             _DEFAULT_SETTINGS = cls.from_toml(data_path("allocation.toml"))
         return _DEFAULT_SETTINGS
+
+    def with_overrides(self, overrides) -> AllocationSettings:
+        """A validated copy with some values changed: ``{"section.key": value}`` in the file's
+        layout, e.g. ``{"tie_break.rel_tol": 0.05}`` (``data/allocation.toml``). An unknown key or a
+        value outside its bound raises ``ParameterError`` naming it."""
+        by_key = {f"{sec}.{key}": name for name, (sec, key) in _SOURCE.items()}
+        changes = {}
+        for key, value in dict(overrides).items():
+            if key not in by_key:
+                raise ParameterError(f"{self.source}: unknown override {key!r} "
+                                     f"(keys: {', '.join(sorted(by_key))})")  # fmt: skip
+            changes[by_key[key]] = value
+        if not changes:
+            return self
+        shown = ", ".join(f"{k} = {v!r}" for k, v in dict(overrides).items())
+        settings = replace(self, **changes, source=f"{self.source} with {shown}")
+        check_bounds(settings.source, {f.name: getattr(settings, f.name) for f in fields(settings)
+                                       if f.name in _BOUNDS}, _BOUNDS, schema_keys(_SCHEMA))  # fmt: skip
+        return settings
 
     @property
     def weights(self) -> np.ndarray:
