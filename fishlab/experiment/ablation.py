@@ -9,34 +9,47 @@ The default loop (``[loop]`` of ``data/experiment.toml``) departs from the earli
 * **servo model** — the fins are driven by rate-limited servos.
 
 :func:`ablation_cases` lists the rows: the earlier loop, each change alone applied to it, all
-changes (the default), the default with each change removed, and sensitivity rows of the default
-(the paper's 0.35 s solve time as latency, which with beat-start samples delays every command by
-one beat; servos at 4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1
-instead of the identified scaling; every identified function as fitted, Table I's ``K_m`` included,
-instead of the validated ones of decision 12). :func:`run_ablation` runs
-both controllers on each row (same seeds for every row) and keeps the means over trials of every
-metric of :meth:`fishlab.experiment.simulation.Trial.metrics`, their standard deviations over
-trials, the values of the paper's claims (:func:`fishlab.experiment.claims.claim_values`) and the
-fraction of time the robot's centre is outside the tank.
+changes (the default), the default with each change removed, and the sensitivity rows of the
+default, one line each in :data:`SENSITIVITY` (the paper's 0.35 s solve time as latency; servos at
+4.8 V; the pose at the beat boundary instead of the beat-averaged pose; K = 1 instead of the
+identified scaling; every identified function as fitted, Table I's ``K_m`` included, instead of
+the validated ones of decision 12). A new sensitivity row is one more :class:`Sensitivity` line.
+
+:func:`run_ablation` runs both controllers on each row on the same seeds (the claims' block A,
+``[claims]`` of ``data/experiment.toml``) through :func:`fishlab.experiment.sweep.run_sweep` (so
+the workers of a dask cluster share the trials; cached), and :func:`ablation_row` reduces a row's
+trials: the means and sample standard deviations over the trials of every metric, the means the
+paper's point rule compares (:func:`fishlab.experiment.claims.claim_values_from_rows`), each
+claim decided with its uncertainty (:func:`fishlab.experiment.uncertainty.decide_claims`, the rule
+of the claims table) and the share of the time the robot's centre is outside the tank.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from fishlab.experiment.claims import claim_values
-from fishlab.experiment.simulation import CONTROLLERS, Experiment, compare
-from fishlab.model import ServoParams
-from fishlab.settings import ExperimentConfig, LoopOptions
+from fishlab.experiment.claims import PAPER_SOLVE_TIME_S, claim_values_from_rows
+from fishlab.experiment.simulation import CONTROLLERS
+from fishlab.experiment.sweep import TrialSpec, default_cache_dir, loop_overrides, run_sweep
+from fishlab.experiment.uncertainty import decide_claims
+from fishlab.metrics import EXTRA_METRIC_KEYS, METRIC_KEYS
+from fishlab.settings import ClaimsSettings, ExperimentConfig, LoopOptions
 
 __all__ = [
     "CHANGES",
+    "KINDS",
+    "SENSITIVITY",
+    "LOW_SERVO_VOLTAGE",
+    "CACHE_NAME",
+    "Sensitivity",
     "AblationCase",
     "AblationRow",
     "ablation_cases",
+    "ablation_row",
     "run_ablation",
     "ablation_table_rows",
 ]
@@ -52,6 +65,46 @@ CHANGES: dict[str, tuple[str, tuple[str, ...]]] = {
 KINDS = ("earlier", "single", "default", "without", "sensitivity")
 #: The servo supply voltage of the sensitivity row (V): the bottom of the rated range.
 LOW_SERVO_VOLTAGE = 4.8
+#: The sweep's cache: ``<results>/sweeps/nb06_claims/`` (shared with the claims study).
+CACHE_NAME = "nb06_claims"
+#: The row keys whose means and standard deviations a row keeps (:meth:`Trial.metrics`).
+_METRICS = (*METRIC_KEYS, *EXTRA_METRIC_KEYS)
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """One sensitivity row of the default loop.
+
+    Attributes
+    ----------
+    key, label : str
+    loop : mapping
+        :class:`LoopOptions` fields changed from the default loop (``{}``: none).
+    scaling : str
+        The backstepping controller's scaling (``"identified"``, ``"fitted"``, ``"unit"``).
+    servo_voltage : float
+        V; NaN: the file's (``data/plant.toml``).
+    """
+
+    key: str
+    label: str
+    loop: Mapping = field(default_factory=dict)
+    scaling: str = "identified"
+    servo_voltage: float = math.nan
+
+
+#: The sensitivity rows of the default loop, one line each (a new row: one more line).
+SENSITIVITY: tuple[Sensitivity, ...] = (
+    Sensitivity("paper_latency", f"default loop, latency {PAPER_SOLVE_TIME_S:g} s (the paper's solve time)",
+                {"latency_s": PAPER_SOLVE_TIME_S}),
+    Sensitivity("servo_4v8", f"default loop, servos at {LOW_SERVO_VOLTAGE:g} V",
+                servo_voltage=LOW_SERVO_VOLTAGE),
+    Sensitivity("boundary_pose", "default loop, pose at the beat boundary (velocities averaged)",
+                {"feedback": "beat_average_velocity"}),
+    Sensitivity("unit_scaling", "default loop, backstepping with K = 1", scaling="unit"),
+    Sensitivity("fitted_scaling", "default loop, backstepping with every identified function (K_m as fitted)",
+                scaling="fitted"),
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -61,9 +114,8 @@ class AblationCase:
     Attributes
     ----------
     key : str
-        ``"earlier"``, ``"only_<change>"``, ``"default"``, ``"without_<change>"``, or a
-        sensitivity key (``"latency_one_beat"``, ``"servo_4v8"``, ``"boundary_pose"``,
-        ``"unit_scaling"``, ``"fitted_scaling"``).
+        ``"earlier"``, ``"only_<change>"``, ``"default"``, ``"without_<change>"``, or the key of a
+        :data:`SENSITIVITY` row.
     label : str
     kind : str
         One of :data:`KINDS`.
@@ -85,12 +137,15 @@ class AblationCase:
     scaling: str = "identified"
     servo_voltage: float = math.nan
 
-    def run_kwargs(self) -> dict:
-        """Keyword arguments of :func:`fishlab.experiment.simulation.run_trial` for this row."""
-        kwargs = {"loop": self.loop, "scaling": self.scaling}
-        if math.isfinite(self.servo_voltage):
-            kwargs["servo"] = ServoParams.default(supply_voltage=self.servo_voltage)
-        return kwargs
+    def specs(self, seeds: Sequence[int], duration: float | None = None) -> dict[str, list[TrialSpec]]:
+        """``{controller: [TrialSpec per seed]}`` of this row. The PID's specs carry
+        ``scaling="unit"`` (it uses no model), so rows that differ only in backstepping's scaling
+        share its trials."""
+        volts = self.servo_voltage if math.isfinite(self.servo_voltage) else None
+        common = {"duration": duration, "loop": loop_overrides(self.loop), "servo_voltage": volts}
+        return {name: [TrialSpec(name, int(s), scaling=self.scaling if name == "backstepping" else "unit",
+                                 **common) for s in seeds]
+                for name in CONTROLLERS}  # fmt: skip
 
 
 def _apply(base: LoopOptions, source: LoopOptions, fields_: tuple[str, ...]) -> LoopOptions:
@@ -112,19 +167,10 @@ def ablation_cases(default: LoopOptions | None = None, earlier: LoopOptions | No
         cases.append(AblationCase(f"without_{key}", f"default loop without {label}", "without",
                                   _apply(default, earlier, fields_), change=key))  # fmt: skip
     if sensitivity:
-        late = default.with_values(latency_s=earlier.latency_s)
-        cases += [
-            AblationCase("latency_one_beat", f"default loop, latency {earlier.latency_s:g} s "
-                         "(each command waits for the next beat)", "sensitivity", late),
-            AblationCase("servo_4v8", f"default loop, servos at {LOW_SERVO_VOLTAGE:g} V", "sensitivity",
-                         default, servo_voltage=LOW_SERVO_VOLTAGE),
-            AblationCase("boundary_pose", "default loop, pose at the beat boundary (velocities averaged)",
-                         "sensitivity", default.with_values(feedback="beat_average_velocity")),
-            AblationCase("unit_scaling", "default loop, backstepping with K = 1", "sensitivity", default,
-                         scaling="unit"),
-            AblationCase("fitted_scaling", "default loop, backstepping with every identified function "
-                         "(K_m as fitted)", "sensitivity", default, scaling="fitted"),
-        ]  # fmt: skip
+        for row in SENSITIVITY:
+            loop = default.with_values(**dict(row.loop))
+            cases.append(AblationCase(row.key, row.label, "sensitivity", loop, scaling=row.scaling,
+                                      servo_voltage=row.servo_voltage))  # fmt: skip
     return cases
 
 
@@ -137,85 +183,114 @@ class AblationRow:
     case : AblationCase
     trials : int
         Trials per controller.
+    seeds : tuple of int
     duration : float
         s per trial.
     means, stds : dict
-        ``{controller: {metric: mean / std over trials}}`` of every key of
-        :meth:`fishlab.experiment.simulation.Trial.metrics`.
+        ``{controller: {metric: mean / sample std over trials}}`` of every key of
+        :meth:`fishlab.experiment.simulation.Trial.metrics` (std NaN for one trial).
     claims : dict
-        :func:`fishlab.experiment.claims.claim_values` of the row's experiment:
-        ``{claim key: (backstepping, pid)}``.
+        ``{claim key: (backstepping, pid)}``, the means the paper's point rule compares
+        (:func:`fishlab.experiment.claims.claim_values_from_rows`).
+    decisions : dict
+        ``{claim key: ClaimDecision}``: each claim decided with its uncertainty
+        (:func:`fishlab.experiment.uncertainty.decide_claims`).
     outside_tank : dict
         ``{controller: mean fraction of the frames with the robot's centre outside the tank}``.
-    scaling_kinds : dict
-        ``{controller: the scaling kinds its trials recorded}`` (``Trial.info["scaling_kind"]``).
+    rows : dict
+        ``{controller: [sweep row per seed]}``.
     """
 
     case: AblationCase
     trials: int
+    seeds: tuple
     duration: float
     means: dict
     stds: dict
     claims: dict
+    decisions: dict
     outside_tank: dict
-    scaling_kinds: dict
+    rows: dict
+
+    def status(self, claim: str) -> str:
+        """The three-valued status of ``claim`` in this row."""
+        return self.decisions[claim].status
 
 
-def _outside(exp: Experiment, name: str) -> float:
-    cfg = ExperimentConfig.default()
-    fractions = []
-    for tr in exp.trials[name]:
-        X, Y = tr.state[:, 0], tr.state[:, 1]
-        fractions.append(np.mean((X < 0) | (X > cfg.tank_length) | (Y < 0) | (Y > cfg.tank_width)))
-    return float(np.mean(fractions))
+def _duration(rows: Sequence[Mapping]) -> float:
+    values = {r["duration"] for r in rows}
+    if len(values) != 1:
+        raise ValueError(f"ablation_row: the trials have different durations {sorted(values, key=str)}")
+    value = values.pop()
+    return ExperimentConfig.default().duration if value is None else float(value)
 
 
-def _row(case: AblationCase, exp: Experiment) -> AblationRow:
-    stds = {}
-    for name, trials in exp.trials.items():
-        rows = [tr.metrics() for tr in trials]
-        stds[name] = {key: float(np.std([r[key] for r in rows])) for key in rows[0]}
-    first = exp.trials[exp.controllers[0]]
-    kinds = {name: tuple(sorted({tr.info["scaling_kind"] for tr in trs})) for name, trs in exp.trials.items()}
-    return AblationRow(case, len(first), first[0].duration, exp.means(), stds, claim_values(exp),
-                       {name: _outside(exp, name) for name in exp.controllers}, kinds)  # fmt: skip
+def ablation_row(case: AblationCase, rows: Mapping[str, Sequence[Mapping]], t_s: float | None = None,
+                 settings: ClaimsSettings | None = None) -> AblationRow:  # fmt: skip
+    """The :class:`AblationRow` of ``case`` from its trials' rows ``{controller: [row per seed]}``
+    (sweep rows, or :func:`fishlab.experiment.claims.claim_row` rows with the metrics of
+    :meth:`Trial.metrics`, ``seed``, ``duration`` and ``outside_tank``), paired by seed; ``t_s`` in
+    s (default ``[timing] control_period``)."""
+    t_s = ExperimentConfig.default().control_period if t_s is None else t_s
+    bs, pid = list(rows["backstepping"]), list(rows["pid"])
+    decisions = decide_claims(bs, pid, t_s, settings) if len(bs) > 1 else {}
+    means, stds = {}, {}
+    for name, trs in (("backstepping", bs), ("pid", pid)):
+        values = {k: np.array([float(r[k]) for r in trs]) for k in _METRICS}
+        means[name] = {k: float(v.mean()) for k, v in values.items()}
+        stds[name] = {k: float(v.std(ddof=1)) if v.size > 1 else math.nan for k, v in values.items()}
+    outside = {name: float(np.mean([r["outside_tank"] for r in trs])) for name, trs in (("backstepping", bs),
+                                                                                         ("pid", pid))}
+    return AblationRow(case, len(bs), tuple(int(r["seed"]) for r in bs), _duration(bs + pid), means, stds,
+                       claim_values_from_rows(bs, pid), decisions, outside, {"backstepping": bs, "pid": pid})
 
 
-def run_ablation(cases: list[AblationCase], trials: int, seed: int = 0, duration: float | None = None,
-                 progress: bool = False, known: dict[str, Experiment] | None = None,
-                 **trial_kwargs) -> list[AblationRow]:  # fmt: skip
-    """Run both controllers on every case (``trials`` seeds from ``seed``, ``duration`` s each;
-    ``trial_kwargs`` go to :func:`fishlab.experiment.simulation.run_trial`).
+def run_ablation(cases: Sequence[AblationCase], seeds: Sequence[int], duration: float | None = None,
+                 scheduler=None, cache=None, progress: bool = False,
+                 known: Mapping[str, Mapping[str, Sequence[Mapping]]] | None = None,
+                 settings: ClaimsSettings | None = None) -> list[AblationRow]:  # fmt: skip
+    """Run both controllers on every case on ``seeds`` (``duration`` s each; None: the
+    reference's) in one :func:`fishlab.experiment.sweep.run_sweep` (``scheduler``, ``cache`` as
+    there; the cache defaults to ``<results>/sweeps/nb06_claims/``) and reduce each case with
+    :func:`ablation_row`.
 
-    ``known``: ``{case key: Experiment}`` already run with the same seeds, trials and duration
-    (e.g. the headline experiment as the ``"default"`` row); it is used instead of running again
-    after checking that it matches (loop, trials, duration).
+    ``known``: ``{case key: {controller: [row per seed]}}`` already run on the same seeds and
+    duration (e.g. the headline experiment as the ``"default"`` row); used instead of running
+    again after checking the seeds and the duration.
     """
     known = {} if known is None else known
+    seeds = [int(s) for s in seeds]
+    plan, todo = {}, []
+    for case in cases:
+        if case.key in known:
+            for name in CONTROLLERS:
+                got = known[case.key][name]
+                dur = duration or ExperimentConfig.default().duration
+                if [int(r["seed"]) for r in got] != seeds or _duration(got) != dur:
+                    raise ValueError(f"run_ablation: the known rows of {case.key!r} do not match the case "
+                                     f"(seeds, duration)")  # fmt: skip
+            continue
+        plan[case.key] = case.specs(seeds, duration)
+        todo += [s for specs in plan[case.key].values() for s in specs]
+    by_spec = {}
+    if todo:
+        folder = default_cache_dir(CACHE_NAME) if cache is None else cache
+        got = run_sweep(todo, scheduler=scheduler, cache=folder, progress=progress, name=CACHE_NAME)
+        by_spec = dict(zip(todo, got, strict=True))
     out = []
     for case in cases:
-        exp = known.get(case.key)
-        if exp is not None:
-            for name in CONTROLLERS:
-                trs = exp.trials[name]
-                if len(trs) != trials or trs[0].info["loop"] != case.loop or trs[0].seed != seed or (
-                        duration is not None and trs[0].duration != duration):  # fmt: skip
-                    raise ValueError(f"run_ablation: the known experiment for {case.key!r} does not match "
-                                     f"the case (loop, trials, seed, duration)")  # fmt: skip
-        else:
-            exp = compare(CONTROLLERS, trials=trials, seed=seed, progress=progress, label=case.key,
-                          duration=duration, **(trial_kwargs | case.run_kwargs()))  # fmt: skip
-        out.append(_row(case, exp))
+        rows = known[case.key] if case.key in known else \
+            {name: [by_spec[s] for s in specs] for name, specs in plan[case.key].items()}  # fmt: skip
+        out.append(ablation_row(case, rows, settings=settings))
     return out
 
 
-def ablation_table_rows(rows: list[AblationRow]) -> list[dict]:
-    """One flat row per (case, controller), in the layout of
-    :func:`fishlab.experiment.claims.robustness_markdown` (which writes the ablation table):
+def ablation_table_rows(rows: Sequence[AblationRow]) -> list[dict]:
+    """One flat row per (case, controller) for :func:`fishlab.viz.tables.ablation_markdown`:
     ``case`` (the row's label), ``controller``, ``trials``, ``duration`` (s),
     ``position_error_m``, ``orientation_error_deg``, ``steady_state_deg``, ``effort`` (rad s),
     ``saturated`` (fins-at-bound fraction), means over trials; also ``key``, ``position_std_m``,
-    ``orientation_std_deg`` (standard deviations over trials), ``wall_contact_s`` (s) and
+    ``orientation_std_deg`` (sample standard deviations over trials), ``wall_contact_s`` (s) and
     ``outside_tank`` (fraction of frames with the centre outside the tank)."""
     flat = []
     for row in rows:

@@ -6,7 +6,10 @@ orientation error, effort, solve time, response to the heading changes at t >= 1
 does not hold, diagnostics of why (saturated commands, distance from the reference, time outside
 the tank, and whether the claim holds when the plant is replaced by the controller's own averaged
 model). Given the rows of the loop ablation (:mod:`fishlab.experiment.ablation`) it also says,
-measured, which of the loop's changes flip each claim. :func:`experiment_rows` and
+measured, which of the loop's changes flip each claim. Given each claim's decision with its
+uncertainty (:mod:`fishlab.experiment.uncertainty`: a paired bootstrap CI and three statuses) the
+claim's status is that decision's, and the ablation's rows are judged by the same rule; without
+one it is the paper's point rule on the means (:func:`claim_holds`). :func:`experiment_rows` and
 :func:`run_cases` give the rows of the robustness tables; the Markdown tables notebook 06 saves
 are written by :mod:`fishlab.viz.tables` (``claims_markdown``, ``summary_markdown``,
 ``robustness_markdown``; the ablation table too).
@@ -30,6 +33,7 @@ __all__ = [
     "SIGNIFICANT_RATIO",
     "paper_claims",
     "claim_holds",
+    "row_status",
     "status_word",
     "claim_values",
     "claim_values_from_rows",
@@ -63,10 +67,12 @@ class Claim:
     paper : str             the paper's number or finding
     backstepping, pid : float   simulated values (unit in ``unit``)
     unit : str
-    holds : bool
-    reason : str            why it does not hold (empty when it holds)
+    holds : bool            the paper's point rule on the means (:func:`claim_holds`)
+    reason : str            why it is not reproduced (empty when it is)
     ablation : str          what the loop ablation says about it (empty without ablation rows)
     flipped_by : tuple      the ablation cases whose status differs from their reference row
+    decision : ClaimDecision or None
+        The claim decided with its uncertainty (:func:`fishlab.experiment.uncertainty.decide_claims`).
     """
 
     key: str
@@ -80,11 +86,19 @@ class Claim:
     reason: str = ""
     ablation: str = ""
     flipped_by: tuple = ()
+    decision: object = None
 
     @property
     def status(self) -> str:
-        """``"reproduced"`` or ``"NOT reproduced"`` (:func:`status_word`)."""
-        return status_word(self.holds)
+        """The decision's status (``"reproduced"``, ``"inconclusive"``, ``"not reproduced"``) when
+        there is one, else the point rule's ``"reproduced"`` or ``"NOT reproduced"``
+        (:func:`status_word`)."""
+        return self.decision.status if self.decision is not None else status_word(self.holds)
+
+    @property
+    def reproduced(self) -> bool:
+        """Whether :attr:`status` is ``"reproduced"``."""
+        return self.status == "reproduced"
 
 
 def trial_diagnostics(trial: Trial, config: ExperimentConfig | None = None) -> dict[str, float]:
@@ -214,6 +228,15 @@ def status_word(holds: bool) -> str:
     return "reproduced" if holds else "NOT reproduced"
 
 
+def row_status(key: str, row, t_s: float) -> str:
+    """The status of claim ``key`` in an ablation row: its decision's (three-valued) when the row
+    carries decisions (``row.decisions``), else the point rule's word on its means."""
+    decisions = getattr(row, "decisions", None)
+    if decisions:
+        return decisions[key].status
+    return status_word(_holds(key, *row.claims[key], t_s))
+
+
 def _ablation_reason(key: str, unit: str, rows, t_s: float) -> tuple[str, tuple]:
     """The ablation's account of claim ``key`` (measured), and the keys of the rows that flip it."""
     by = {r.case.key: r for r in rows}
@@ -221,16 +244,16 @@ def _ablation_reason(key: str, unit: str, rows, t_s: float) -> tuple[str, tuple]
         if needed not in by:
             raise ValueError(f"paper_claims: the ablation rows have no {needed!r} row")
 
-    def status(row) -> bool:
-        return _holds(key, *row.claims[key], t_s)
+    def status(row) -> str:
+        return row_status(key, row, t_s)
 
     def value(row) -> str:
         bs, pid = row.claims[key]
         return f"{bs:.3g} vs {pid:.3g} {unit}"
 
     earlier, default = by["earlier"], by["default"]
-    parts = [f"earlier loop: {status_word(status(earlier))} ({value(earlier)})",
-             f"default loop: {status_word(status(default))} ({value(default)})"]  # fmt: skip
+    parts = [f"earlier loop: {status(earlier)} ({value(earlier)})",
+             f"default loop: {status(default)} ({value(default)})"]  # fmt: skip
     flipped = []
     def label(row) -> str:
         text = row.case.label
@@ -248,37 +271,49 @@ def _ablation_reason(key: str, unit: str, rows, t_s: float) -> tuple[str, tuple]
         hits = [r for r in rows if r.case.kind == kind and status(r) != status(ref)]
         flipped += [r.case.key for r in hits]
         if hits:
-            found = (f"{label(r)} gives {status_word(status(r))} ({value(r)})" for r in hits)
+            found = (f"{label(r)} gives {status(r)} ({value(r)})" for r in hits)
             parts.append(intro + "; ".join(found))
         else:
             parts.append(none)
     return "; ".join(parts), tuple(flipped)
 
 
-def paper_claims(experiment: Experiment, design: Experiment | None = None, ablation=None) -> dict[str, Claim]:
+def paper_claims(experiment: Experiment, design=None, ablation=None, decisions=None,
+                 design_decisions=None) -> dict[str, Claim]:  # fmt: skip
     """Each claim of section IV-B on ``experiment`` (the fin-resolved plant).
 
     ``design``: the same comparison with the controllers' own averaged model as the plant
-    (``run_trial(plant_model="averaged")``); when given, a failed claim's reason says whether it
-    holds there (i.e. whether plant-model mismatch explains the failure).
+    (``run_trial(plant_model="averaged")``), an :class:`Experiment` or ``{controller: [rows]}``
+    (:func:`claim_row` or sweep rows); when given, the reason of a claim that is not reproduced
+    says whether it holds there (i.e. whether plant-model mismatch explains the failure), by the
+    point rule or, with ``design_decisions`` (``{claim key: ClaimDecision}`` on the design
+    model), by their statuses.
     ``ablation``: the rows of :func:`fishlab.experiment.ablation.run_ablation` (with an
     ``"earlier"`` and a ``"default"`` row); when given, each claim's ``ablation`` text says under
-    which rows its status differs: a change alone on the earlier loop, a change removed from the
-    default loop, or a sensitivity row of the default.
+    which rows its status differs (:func:`row_status`): a change alone on the earlier loop, a
+    change removed from the default loop, or a sensitivity row of the default.
+    ``decisions``: ``{claim key: ClaimDecision}`` on ``experiment``'s trials
+    (:func:`fishlab.experiment.uncertainty.decide_claims`); each claim's status is then its
+    decision's.
     """
     for name in ("backstepping", "pid"):
         if name not in experiment.trials:
             raise ValueError(f"paper_claims: the experiment has no {name!r} trials")
     t_s = experiment.trials["backstepping"][0].info["control_period"]
     values = claim_values(experiment)
-    design_values = claim_values(design) if design is not None else None
+    design_values = None
+    if design is not None:
+        design_values = claim_values(design) if isinstance(design, Experiment) else \
+            claim_values_from_rows(design["backstepping"], design["pid"])  # fmt: skip
     diag = {name: _mean_diag(experiment, name) for name in ("backstepping", "pid")}
     claims = {}
     for key, (bs, pid) in values.items():
         statement, criterion, paper, unit = _TEXT[key]
         holds = _holds(key, bs, pid, t_s)
+        decision = None if decisions is None else decisions[key]
+        reproduced = holds if decision is None else decision.status == "reproduced"
         reason = ""
-        if not holds:
+        if not reproduced:
             d = diag["backstepping"]
             parts = [
                 f"backstepping has a fin at the 40 deg bound in {100 * d['saturated']:.0f} % of steps",
@@ -292,16 +327,20 @@ def paper_claims(experiment: Experiment, design: Experiment | None = None, ablat
                 parts = ["the trials are shorter than 150 s"]
             if design_values is not None:
                 dbs, dpid = design_values[key]
-                there = _holds(key, dbs, dpid, t_s)
+                if design_decisions is not None:
+                    word = f"is {design_decisions[key].status}"
+                    there = word == "reproduced"
+                else:
+                    there = _holds(key, dbs, dpid, t_s)
+                    word = "holds" if there else "does not hold either"
                 parts.append(
-                    f"on the averaged design model the claim {'holds' if there else 'does not hold either'} "
-                    f"({dbs:.3g} vs {dpid:.3g} {unit})"
+                    f"on the averaged design model the claim {word} ({dbs:.3g} vs {dpid:.3g} {unit})"
                     + ("; the gap is the averaged model (10) vs plant mismatch" if there else "")
                 )
             reason = "; ".join(parts)
         text, flipped = _ablation_reason(key, unit, ablation, t_s) if ablation else ("", ())
         claims[key] = Claim(key, statement, criterion, paper, float(bs), float(pid), unit, holds, reason,
-                            text, flipped)  # fmt: skip
+                            text, flipped, decision)  # fmt: skip
     return claims
 
 

@@ -131,10 +131,11 @@ REFERENCES = {
     "figure_eight": "figure_eight_reference",
     "lawnmower": "lawnmower_reference",
 }
-#: Named scalings: ``"identified"`` (``data/scaling.toml``; ``"default"`` is the same), ``"unit"``
-#: (K = 1; ``None`` is the same). Any other string is a robot variant of
+#: Named scalings: ``"identified"`` (``data/scaling.toml`` as the controllers use it; ``"default"`` is
+#: the same), ``"fitted"`` (every identified function as fitted), ``"unit"`` (K = 1; ``None`` is the
+#: same): :func:`fishlab.experiment.simulation.resolve_scaling`. Any other string is a robot variant of
 #: :data:`fishlab.scaling.VARIANTS` (its file ``data/scaling_<variant>.toml``) or a scaling file path.
-SCALINGS = ("identified", "unit")
+SCALINGS = ("identified", "fitted", "unit")
 #: Row keys that are wall-clock measurements (not reproducible; left out of determinism checks).
 TIMING_KEYS = ("solve_time_s", "wall_time_s")
 #: Row keys after the spec's fields, in order.
@@ -235,9 +236,9 @@ class TrialSpec:
         ``K_Ye``, ``K_psie``, ``K1``..``K3``, ``zeta1``..``zeta6``, 1/s) or ``PIDGains`` (``KP1``,
         ``KI1``, ``KD1``, ``KP2``, ``KI2``, ``KD2``); validated like the gain files.
     scaling : str or None
-        ``"identified"`` (``"default"``), ``"unit"`` or None (K = 1), a robot variant name of
-        :data:`fishlab.scaling.VARIANTS` (its identified scaling file), or a scaling file path (it
-        must be readable by the workers; its contents are part of the cache key).
+        ``"identified"`` (``"default"``), ``"fitted"``, ``"unit"`` or None (K = 1), a robot variant
+        name of :data:`fishlab.scaling.VARIANTS` (its identified scaling file), or a scaling file
+        path (it must be readable by the workers; its contents are part of the cache key).
     gamma0_deg : float or None
         Fin bias in deg for controller and plant; ``amplitude_max`` is capped to keep the fin in
         the servo range (:func:`fishlab.scaling.robot_at_bias`). The identified scaling is valid
