@@ -108,6 +108,8 @@ class BandRow:
         The file's own band (its trials are block A's).
     rows : list of dict
         Backstepping's rows, one per seed of block A.
+    pid_rows : list of dict
+        Block A's PID rows (the same seeds).
     decisions : dict
         ``{claim key: ClaimDecision}`` against block A's PID.
     """
@@ -117,6 +119,7 @@ class BandRow:
     overrides: dict
     default: bool
     rows: list
+    pid_rows: list
     decisions: dict
 
     def mean(self, key: str) -> float:
@@ -266,7 +269,7 @@ def run_claims_study(experiment: Experiment, cases: Sequence[AblationCase] = (),
     band_rows = []
     for band, overrides in zip(bands, band_overrides, strict=True):
         bs = rows_of(f"band:{band}")["backstepping"] if overrides else block_a["backstepping"]
-        band_rows.append(BandRow(band, band_label(band), overrides, not overrides, bs,
+        band_rows.append(BandRow(band, band_label(band), overrides, not overrides, bs, block_a["pid"],
                                  decide_claims(bs, block_a["pid"], t_s, settings)))  # fmt: skip
     design_out = {}
     if design:

@@ -9,7 +9,9 @@ the notebooks save under ``results/tables/`` and :mod:`fishlab.reproduce` collec
   fishlab.identification``);
 * :func:`summary_markdown`, :func:`claims_markdown`, :func:`robustness_markdown`,
   :func:`ablation_markdown` — section IV-B's claims, the robustness studies and the loop
-  ablation (notebook 06);
+  ablation (notebook 06); :func:`uncertainty_claims_markdown`, :func:`ablation_status_markdown`,
+  :func:`tie_break_markdown` — the claims decided with their uncertainty on two seed blocks, the
+  ablation's statuses and the tie-break band's sweep (notebook 06);
 * :func:`zn_markdown` — the paper's PID gains against Ziegler-Nichols (notebook 05);
 * :func:`comparison_markdown` — the slender-body yaw variant's comparison, and
   :func:`scaling_statistics_markdown` — fit statistics of scaling files (notebook 08);
@@ -40,6 +42,10 @@ __all__ = [
     "summary_markdown",
     "table1_markdown",
     "zn_markdown",
+    "uncertainty_claims_markdown",
+    "ablation_status_markdown",
+    "tie_break_markdown",
+    "block_summary_markdown",
 ]
 
 
@@ -221,6 +227,117 @@ def claims_markdown(claims: Mapping, experiments: Mapping, notes: str = "") -> s
     lines += ["### Summary (means over trials; errors on the true trajectory)", ""]
     lines.append(summary_markdown(experiments))
     return "\n".join(lines)
+
+
+#: Claim letters in notebook 06's order (column headers of the status tables).
+_LETTERS = {"position_score": "(a) position", "orientation_score": "(b) orientation",
+            "steady_state": "(c) steady state", "effort": "(d) effort", "solve_time": "(e) solve time",
+            "heading_steps": "(f) t >= 150 s"}  # fmt: skip
+
+
+def _mean_sd(mean: float, sd: float, unit: str) -> str:
+    fmt = ".3g"
+    return f"{mean:{fmt}} +- {sd:{fmt}} {unit}" if math.isfinite(sd) else f"{mean:{fmt}} {unit}"
+
+
+def uncertainty_claims_markdown(claims: Mapping, study, notes: str = "") -> str:
+    """The claims table of notebook 06, decided with their uncertainty: per claim (``claims``:
+    :func:`fishlab.experiment.claims.paper_claims` with block A's decisions; ``study``:
+    :class:`fishlab.experiment.claims_study.ClaimsStudy`) backstepping's and PID's mean +- sample
+    std over block A, the bootstrap CI(s) of block A, the status of block A and of block B, the
+    probabilities of the paper's 5-trial blocks (point rule) of block A, the reason of a claim
+    that is not reproduced and the ablation's account; then whether the blocks agree."""
+    a, b, pa = study.decisions_a, study.decisions_b, study.probabilities_a
+    lines = ["## Section IV-B: the paper's claims in simulation (notebook 06)", ""]
+    if notes:
+        lines += [notes, ""]
+    rows = []
+    for key, c in claims.items():
+        d = a[key]
+        p = pa.probabilities[key]
+        rows.append({"statement": c.statement, "paper": c.paper, "criterion": c.criterion,
+                     "bs": _mean_sd(d.backstepping_mean, d.backstepping_sd, d.unit),
+                     "pid": _mean_sd(d.pid_mean, d.pid_sd, d.unit), "ci": d.interval_text(),
+                     "a": d.status, "b": b[key].status,
+                     "p5": f"{p['reproduced']:.2f} / {p['not reproduced']:.2f}",
+                     "reason": c.reason, "ablation": c.ablation})  # fmt: skip
+    n_a, n_b = len(study.seeds_a), len(study.seeds_b)
+    conf = f"{100 * study.settings.confidence:g} %"
+    columns = {"statement": "claim (paper)", "paper": "paper", "criterion": "criterion",
+               "bs": f"backstepping (block A, mean +- sd, {n_a} trials)", "pid": "PID (block A)",
+               "ci": f"{conf} CI, block A (paired bootstrap)", "a": "status, block A",
+               "b": f"status, block B ({n_b} trials)",
+               "p5": f"P({pa.size}-trial block: reproduced / not), block A", "reason": "reason"}  # fmt: skip
+    if any(c.ablation for c in claims.values()):
+        columns["ablation"] = "loop ablation"
+    lines.append(rows_markdown(rows, columns))
+    lines.append("")
+    if study.disagreements:
+        parts = [f"{_LETTERS.get(k, k)}: block A {a[k].status}, block B {b[k].status}"
+                 for k in study.disagreements]  # fmt: skip
+        lines.append("**Blocks A and B disagree** on " + "; ".join(parts) + ".")
+    else:
+        lines.append("Blocks A and B give the same status for every claim.")
+    lines += ["", f"Block A: seeds {study.seeds_a[0]}-{study.seeds_a[-1]}; block B: seeds "
+              f"{study.seeds_b[0]}-{study.seeds_b[-1]}; {pa.size}-trial blocks: {pa.method} of the "
+              f"{pa.blocks} blocks of block A (the paper's point rule on each block's means).", ""]
+    return "\n".join(lines)
+
+
+def block_summary_markdown(groups: Mapping[str, Mapping[str, Sequence[Mapping]]]) -> str:
+    """Means +- sample std over the trials of the error scores, effort, steady-state error and the
+    fins-at-bound share, per group and controller (``{label: {controller: [sweep rows]}}``)."""
+    keys = {"position_error_m": ("position (m)", ".3f"), "orientation_error_deg": ("angle (deg)", ".1f"),
+            "steady_state_orientation_error_deg": ("steady angle (deg)", ".1f"),
+            "effort": ("effort (rad s)", ".1f"), "fins_at_bound_fraction": ("fins at the bound", ".3f"),
+            "wall_contact_s": ("at the walls (s)", ".1f")}  # fmt: skip
+    rows = []
+    for label, by_controller in groups.items():
+        for name, trials in by_controller.items():
+            row = {"group": label, "controller": name, "trials": len(trials)}
+            for key, (_, fmt) in keys.items():
+                values = [float(r[key]) for r in trials]
+                mean = sum(values) / len(values)
+                sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 \
+                    else math.nan  # fmt: skip
+                row[key] = f"{mean:{fmt}}" + (f" +- {sd:{fmt}}" if math.isfinite(sd) else "")
+            rows.append(row)
+    columns = {"group": "trials", "controller": "controller", "trials": "n"}
+    columns |= {k: v[0] for k, v in keys.items()}
+    return rows_markdown(rows, columns)
+
+
+def ablation_status_markdown(rows: Sequence, title: str) -> str:
+    """One row per ablation case (:class:`fishlab.experiment.ablation.AblationRow`): each claim's
+    three-valued status (:meth:`AblationRow.status`, the claims table's rule) with backstepping's
+    and PID's means."""
+    table = []
+    for r in rows:
+        row = {"case": r.case.label, "trials": r.trials}
+        for key in _LETTERS:
+            bs, pid = r.claims[key]
+            row[key] = f"{r.status(key)} ({bs:.3g} / {pid:.3g})"
+        table.append(row)
+    columns = {"case": "loop", "trials": "trials per controller"} | _LETTERS
+    return rows_markdown(table, columns, title=title)
+
+
+def tie_break_markdown(bands: Sequence, title: str) -> str:
+    """The tie-break band's sweep (:class:`fishlab.experiment.claims_study.BandRow`): per band,
+    backstepping's effort and steady-state error (mean +- sample std over the seeds), the CI of
+    the effort and steady-state contrasts, and each claim's status against block A's PID."""
+    table = []
+    for r in bands:
+        eff, ss = r.decisions["effort"], r.decisions["steady_state"]
+        row = {"band": r.label + (" (the file's)" if r.default else ""), "trials": eff.n,
+               "effort": _mean_sd(eff.backstepping_mean, eff.backstepping_sd, eff.unit),
+               "steady": _mean_sd(ss.backstepping_mean, ss.backstepping_sd, ss.unit),
+               "ci": f"{eff.interval_text()}; {ss.interval_text()}"}  # fmt: skip
+        row |= {key: r.decisions[key].status for key in _LETTERS}
+        table.append(row)
+    columns = {"band": "tie-break", "trials": "trials", "effort": "backstepping effort",
+               "steady": "backstepping steady state", "ci": "95 % CIs (effort; steady state)"} | _LETTERS
+    return rows_markdown(table, columns, title=title)
 
 
 def robustness_markdown(rows: Sequence[Mapping], title: str) -> str:
