@@ -332,44 +332,75 @@ def test_ablation_cases():
     keys = [c.key for c in cases]
     assert keys[:6] == ["earlier", "only_feedback", "only_sampling", "only_walls", "only_servo", "default"]
     assert keys[6:10] == [f"without_{k}" for k in ab.CHANGES]
+    assert keys[10:] == [row.key for row in ab.SENSITIVITY]  # the sensitivity rows, one line each
     by = {c.key: c for c in cases}
     assert by["earlier"].loop == EARLIER and by["default"].loop == DEFAULT
     assert by["only_sampling"].loop == EARLIER.with_values(sampling="beat_start", latency_s=DEFAULT.latency_s)
     assert by["without_walls"].loop == DEFAULT.with_values(walls=False)
-    assert by["latency_one_beat"].loop.latency_s == EARLIER.latency_s
-    assert by["servo_4v8"].run_kwargs()["servo"].supply_voltage == 4.8
-    assert by["unit_scaling"].run_kwargs()["scaling"] == "unit"
-    assert by["fitted_scaling"].run_kwargs()["scaling"] == "fitted"
+    assert by["paper_latency"].loop.latency_s == results.PAPER_SOLVE_TIME_S
     assert by["boundary_pose"].loop == DEFAULT.with_values(feedback="beat_average_velocity")
     assert len(ab.ablation_cases(sensitivity=False)) == 10
+    # each row's trials as specs: the PID's carry no scaling, so the scaling rows share them
+    specs = {key: by[key].specs([1000, 1001], 30.0) for key in ("default", "servo_4v8", "unit_scaling",
+                                                                 "fitted_scaling", "earlier")}
+    assert specs["servo_4v8"]["backstepping"][0].servo_voltage == 4.8
+    assert specs["servo_4v8"]["backstepping"][0].trial_kwargs()["servo"].supply_voltage == 4.8
+    assert [s.scaling for s in specs["unit_scaling"]["backstepping"]] == ["unit", "unit"]
+    assert specs["fitted_scaling"]["backstepping"][0].scaling == "fitted"
+    assert specs["unit_scaling"]["pid"] == specs["fitted_scaling"]["pid"] == specs["default"]["pid"]
+    assert dict(specs["default"]["backstepping"][0].loop) == {}
+    assert specs["earlier"]["pid"][0].trial_kwargs()["loop"] == EARLIER
+    assert [s.seed for s in specs["earlier"]["pid"]] == [1000, 1001]
 
 
-def test_ablation_runs_and_explains_the_claims():
+def test_a_sensitivity_row_is_one_line(monkeypatch):
+    row = ab.Sensitivity("no_walls_k1", "default loop without walls, K = 1", {"walls": False}, scaling="unit")
+    monkeypatch.setattr(ab, "SENSITIVITY", (*ab.SENSITIVITY, row))
+    case = ab.ablation_cases()[-1]
+    assert (case.key, case.kind, case.loop, case.scaling) == ("no_walls_k1", "sensitivity",
+                                                              DEFAULT.with_values(walls=False), "unit")
+
+
+def test_ablation_runs_and_explains_the_claims(tmp_path):
     keys = ("earlier", "only_walls", "default", "without_feedback")
     cases = [c for c in ab.ablation_cases() if c.key in keys]
-    rows = ab.run_ablation(cases, trials=1, duration=4.0)
+    seeds = (1000, 1001)
+    rows = ab.run_ablation(cases, seeds, duration=4.0, scheduler="serial", cache=tmp_path)
     assert [r.case.key for r in rows] == ["earlier", "only_walls", "default", "without_feedback"]
     flat = ab.ablation_table_rows(rows)
     assert len(flat) == 8 and {r["controller"] for r in flat} == {"backstepping", "pid"}
     table = tables.ablation_markdown(flat, "Loop ablation")
     assert table.count("| earlier loop (LoopOptions.paper_literal()) |") == 2
+    assert "| all changes (the default loop) | 2 |" in tables.ablation_status_markdown(rows, "statuses")
     assert flat[0]["saturated"] == rows[0].means["backstepping"]["fins_at_bound_fraction"]
     for r in rows:
-        assert set(r.claims) == set(results._TEXT)
+        assert set(r.claims) == set(results._TEXT) == set(r.decisions)
+        assert r.seeds == seeds and r.trials == 2 and r.duration == 4.0
         assert 0.0 <= r.means["backstepping"]["fins_at_bound_fraction"] <= 1.0
-        assert r.scaling_kinds == {"backstepping": ("identified",), "pid": ("none",)}
-    exp = sim.compare(trials=1, duration=4.0, progress=False)
-    again = ab.run_ablation(cases[2:3], trials=1, duration=4.0, known={"default": exp})
-    for name in ("backstepping", "pid"):  # the same seeds: the known experiment is the default row
+        for key, d in r.decisions.items():  # the row's status is the uncertainty rule's on its trials
+            assert r.status(key) == d.status and d.n == 2
+            same = math.isclose(d.backstepping_mean, r.claims[key][0], rel_tol=1e-12)
+            assert same or key == "heading_steps"  # NaN on 4 s trials
+    assert rows[0].outside_tank["backstepping"] >= 0.0 and rows[2].outside_tank["pid"] == 0.0  # walls
+    exp = sim.compare(trials=2, seed=seeds[0], duration=4.0, progress=False)
+    from fishlab.experiment.claims_study import experiment_rows
+
+    known = experiment_rows(exp)
+    again = ab.run_ablation(cases[2:3], seeds, duration=4.0, scheduler="serial", cache=False,
+                            known={"default": known})
+    for name in ("backstepping", "pid"):  # the same seeds: the in-process experiment is the sweep's row
         for key, value in again[0].means[name].items():
             assert key == "solve_time_s" or value == rows[2].means[name][key]
-    with pytest.raises(ValueError, match="does not match"):
-        ab.run_ablation(cases[:1], trials=1, duration=4.0, known={"earlier": exp})
+    with pytest.raises(ValueError, match="do not match"):
+        ab.run_ablation(cases[:1], (1000, 1002), duration=4.0, known={"earlier": known})
     claims = results.paper_claims(exp, ablation=rows)
     for c in claims.values():
         assert c.ablation.startswith("earlier loop: ")
         assert "default loop: " in c.ablation
         for key in c.flipped_by:
             assert key in {"only_walls", "without_feedback"}
+            ref = rows[0] if key == "only_walls" else rows[2]
+            flipped = next(r for r in rows if r.case.key == key)
+            assert flipped.status(c.key) != ref.status(c.key)
     with pytest.raises(ValueError, match="no 'earlier' row"):
         results.paper_claims(exp, ablation=rows[2:])
