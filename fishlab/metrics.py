@@ -21,6 +21,7 @@ __all__ = [
     "EXTRA_METRIC_KEYS",
     "HEADING_STEP_TIME",
     "fins_at_bound_fraction",
+    "pinned_fraction",
     "position_error",
     "orientation_error",
     "error_score",
@@ -108,6 +109,20 @@ def steady_state_mean(t, error, window: float) -> float:
     if not window > 0:
         raise ValueError(f"steady_state_mean: window must be > 0 s, got {window}")
     return float(e[t >= t[-1] - window].mean())
+
+
+def pinned_fraction(amplitude_right, amplitude_left, bound: float, tolerance: float) -> float:
+    """Fraction of control steps with one amplitude (rad) within ``tolerance`` (rad) of ``bound``
+    (rad, ``gamma_A,max``) and the other within ``tolerance`` of 0: the fins pinned at the two ends
+    of their range (a saturated turn)."""
+    aR = _finite(amplitude_right, "amplitude_right")
+    aL = _finite(amplitude_left, "amplitude_left")
+    if aR.shape != aL.shape or aR.ndim != 1 or aR.size == 0:
+        raise ValueError("pinned_fraction: need two non-empty 1-D amplitude arrays of equal length")
+    if not (bound > 0 and tolerance >= 0):
+        raise ValueError(f"pinned_fraction: bound = {bound} must be > 0, tolerance = {tolerance} >= 0")
+    hi, lo = np.maximum(aR, aL), np.minimum(aR, aL)
+    return float(np.mean((hi >= bound - tolerance) & (lo <= tolerance)))
 
 
 def fins_at_bound_fraction(amplitude_right, amplitude_left, bound: float, tolerance: float) -> float:

@@ -400,7 +400,7 @@ def test_tie_break_fast_and_ga_agree(targets):
 def test_tie_break_settings_are_validated(tmp_path):
     text = data_path("allocation.toml").read_text()
     bad = tmp_path / "tie.toml"
-    bad.write_text(text.replace("rel_tol = 0.01", "rel_tol = 0.2"))
+    bad.write_text(text.replace("rel_tol = 0.1 ", "rel_tol = 0.2 "))
     with pytest.raises(ParameterError, match=r"\[tie_break\] rel_tol = 0.2 must be in \[0, 0.1\]"):
         AllocationSettings.from_toml(bad)
     s = AllocationSettings.default()

@@ -30,9 +30,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fishlab.control import Backstepping
 from fishlab.control.allocation import AllocationSettings
 from fishlab.experiment.ablation import CACHE_NAME, AblationCase, AblationRow, ablation_row
-from fishlab.experiment.simulation import CONTROLLERS, Experiment
+from fishlab.experiment.simulation import CONTROLLERS, Experiment, resolve_scaling, run_trial
 from fishlab.experiment.sweep import TrialSpec, default_cache_dir, run_sweep, trial_row
 from fishlab.experiment.uncertainty import (
     BlockProbabilities,
@@ -40,6 +41,8 @@ from fishlab.experiment.uncertainty import (
     block_probabilities,
     decide_claims,
 )
+from fishlab.metrics import pinned_fraction
+from fishlab.params import RobotParams
 from fishlab.settings import ClaimsSettings, ExperimentConfig
 
 __all__ = [
@@ -51,6 +54,9 @@ __all__ = [
     "tie_break_overrides",
     "experiment_rows",
     "run_claims_study",
+    "ModelResolution",
+    "model_resolution",
+    "trial_pinned_fraction",
 ]
 
 #: The tie-break bands of the sensitivity sweep: ``rel_tol`` of ``J <= (1 + rel_tol) J_min +
@@ -76,6 +82,15 @@ def tie_break_overrides(band: float | None, settings: AllocationSettings | None 
     if isinstance(band, bool) or not isinstance(band, int | float) or not math.isfinite(band) or band < 0:
         raise ValueError(f"tie_break_overrides: band must be None or a number >= 0, got {band!r}")
     return {} if float(band) == s.tie_rel_tol else {"tie_break.rel_tol": float(band)}
+
+
+def trial_pinned_fraction(trial) -> float:
+    """The fraction of ``trial``'s control steps with one fin at the amplitude bound and the other
+    at 0 (:func:`fishlab.metrics.pinned_fraction`, the ``[metrics] bound_tolerance`` of
+    ``data/experiment.toml``): the PID's saturated turn."""
+    robot = trial.info.get("robot") or RobotParams.paper()
+    tol = trial.info.get("bound_tolerance", ExperimentConfig.default().bound_tolerance)
+    return pinned_fraction(trial.commands[:, 0], trial.commands[:, 1], robot.amplitude_max, tol)
 
 
 def experiment_rows(experiment: Experiment) -> dict[str, list[dict]]:
@@ -281,4 +296,79 @@ def run_claims_study(experiment: Experiment, cases: Sequence[AblationCase] = (),
     return ClaimsStudy(settings, seeds_a, seeds_b, block_a, block_b, decisions_a, decisions_b, agreement,
                        probabilities[0], probabilities[1], ablation, band_rows, design_out, got.executed,
                        got.cached, time.perf_counter() - tic)  # fmt: skip
+
+
+
+# --- how wide a band of costs the model cannot resolve (the default band's decision) -------------------
+@dataclass(frozen=True)
+class ModelResolution:
+    """The band of costs (39) the averaged model cannot resolve, per control step.
+
+    At a step the allocation's minimiser has the model's inputs ``u`` for the target ``v``: the
+    residual ``r = u - v`` and the cost ``J = sum_k Q_k r_k^2``. The plant's inputs differ from the
+    model's by a relative error ``eps_k`` per component (the held-out accuracy of the scaled
+    averaged model), which moves the weighted input error ``sqrt(J)`` by about
+    ``delta = sqrt(sum_k Q_k (eps_k u_k)^2)``. A solution whose cost is ``(1 + b) J`` has a weighted
+    input error larger by ``(sqrt(1 + b) - 1) sqrt(J)``; the model ranks it below the minimiser
+    only where that exceeds ``delta``, i.e. for ``b > b* = (1 + delta / sqrt(J))^2 - 1``.
+
+    Attributes
+    ----------
+    epsilon : dict
+        ``{"surge", "sway", "yaw": relative error}`` used (``sqrt(1 - R^2)`` of the held-out fit
+        of ``K_fx``, ``K_fy``; the yaw's is 0, i.e. left out, see :func:`model_resolution`).
+    bands : ndarray
+        ``b*`` per control step (inf where ``J = 0``).
+    seeds : tuple of int
+    source : str
+        The scaling file whose statistics gave ``epsilon``.
+    """
+
+    epsilon: dict
+    bands: np.ndarray
+    seeds: tuple
+    source: str
+
+    def share_at_least(self, band: float) -> float:
+        """The fraction of the steps whose ``b*`` is at least ``band``."""
+        return float(np.mean(self.bands >= band))
+
+    def quantile(self, q: float) -> float:
+        """The ``q`` quantile of ``b*`` over the steps."""
+        return float(np.quantile(self.bands, q))
+
+
+def model_resolution(seeds: Sequence[int], duration: float | None = None) -> ModelResolution:
+    """:class:`ModelResolution` of backstepping's allocations on ``seeds`` (the default loop, the
+    controller's identified scaling, no tie-break: each step's minimiser of (39); ``duration`` s,
+    default the reference's).
+
+    ``eps`` of the surge and sway inputs is ``sqrt(1 - R^2)`` of the held-out fit of ``K_fx`` and
+    ``K_fy`` (``[statistics_heldout]`` of the controller's scaling file, notebook 02): the RMS error
+    of the scaled averaged force (11)-(12) on patterns it was not fitted to, relative to the
+    force's spread. The yaw input uses the printed moment (13) (decision 12); its error on the
+    plant is larger still (the plant's moment is 0.01 to 3.3 times (13)), and it is left out
+    (``eps = 0``), so ``b*`` is a lower bound of the band the model cannot resolve.
+    """
+    from fishlab.scaling import SCALING_FILE, heldout_r2
+
+    r2 = heldout_r2(SCALING_FILE)
+    eps = {"surge": math.sqrt(max(0.0, 1.0 - r2["K_fx"])), "sway": math.sqrt(max(0.0, 1.0 - r2["K_fy"])),
+           "yaw": 0.0}  # fmt: skip
+    e = np.array([eps["surge"], eps["sway"], eps["yaw"]])
+    off = AllocationSettings.default().with_overrides({"tie_break.rel_tol": 0.0, "tie_break.abs_tol": 0.0})
+    q = off.weights
+    scaling, _ = resolve_scaling("identified")
+    bands = []
+    t_s = ExperimentConfig.default().control_period
+    for seed in seeds:
+        ctrl = Backstepping(RobotParams.paper(), scaling=scaling, sample_time=t_s,
+                            allocation_options={"settings": off})  # fmt: skip
+        run_trial(ctrl, seed=int(seed), duration=duration)
+        for rec in ctrl.history:
+            u, v = np.asarray(rec.u), np.asarray(rec.v)
+            j = float(np.sum(q * (u - v) ** 2))
+            delta = float(np.sqrt(np.sum(q * (e * u) ** 2)))
+            bands.append(math.inf if j == 0.0 else (1.0 + delta / math.sqrt(j)) ** 2 - 1.0)
+    return ModelResolution(eps, np.array(bands), tuple(int(s) for s in seeds), str(SCALING_FILE))
 

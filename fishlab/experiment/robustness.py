@@ -126,6 +126,7 @@ def _row(study: str, case: str, label: str, controller: str, per_trial: list[dic
            "duration": duration}  # fmt: skip
     for out, key in ROBUSTNESS_METRICS.items():
         row[out], row[f"{out}_std"] = _spread([t[key] for t in per_trial])
+    row["trial_rows"] = list(per_trial)
     return row
 
 
@@ -137,7 +138,9 @@ def run_robustness(cases: list[RobustnessCase], seeds, duration: float | None = 
 
     Returns one row per (case, controller): ``study``, ``case``, ``label``, ``controller``,
     ``trials``, ``duration`` (s), and for each key of :data:`ROBUSTNESS_METRICS` the mean over the
-    seeds and ``<key>_std``, the sample standard deviation over the seeds (NaN for one seed).
+    seeds and ``<key>_std``, the sample standard deviation over the seeds (NaN for one seed);
+    ``trial_rows``, the trials' sweep rows (seed order), for deciding a comparison per case
+    (:func:`fishlab.experiment.uncertainty.decide_claim`).
     Raises ``RuntimeError`` naming the first trial that failed.
     """
     seeds = [int(s) for s in seeds]
@@ -172,5 +175,6 @@ def experiment_case_rows(experiment: Experiment, case: str = "nominal", label: s
     out = []
     for name in CONTROLLERS:
         trials = experiment.trials[name]
-        out.append(_row(study, case, label, name, [tr.metrics() for tr in trials], trials[0].duration))
+        per_trial = [tr.metrics() | {"seed": tr.seed} for tr in trials]
+        out.append(_row(study, case, label, name, per_trial, trials[0].duration))
     return out

@@ -46,6 +46,8 @@ __all__ = [
     "ablation_status_markdown",
     "tie_break_markdown",
     "block_summary_markdown",
+    "claims_conclusions_markdown",
+    "tie_break_conclusions_markdown",
 ]
 
 
@@ -338,6 +340,56 @@ def tie_break_markdown(bands: Sequence, title: str) -> str:
     columns = {"band": "tie-break", "trials": "trials", "effort": "backstepping effort",
                "steady": "backstepping steady state", "ci": "95 % CIs (effort; steady state)"} | _LETTERS
     return rows_markdown(table, columns, title=title)
+
+
+def claims_conclusions_markdown(claims: Mapping, study) -> str:
+    """The claims table's findings as Markdown bullets, every number and status from ``study``
+    (:class:`fishlab.experiment.claims_study.ClaimsStudy`) and ``claims``
+    (:func:`fishlab.experiment.claims.paper_claims` with block A's decisions): per claim block A's
+    means, CI and status, block B's status and the 5-trial-block probability; then the blocks'
+    agreement and the inconclusive claims."""
+    a, b, pa = study.decisions_a, study.decisions_b, study.probabilities_a
+    conf = f"{100 * study.settings.confidence:g} %"
+    lines = []
+    for key, c in claims.items():
+        d = a[key]
+        p = pa.probabilities[key]["reproduced"]
+        lines.append(
+            f"* **{_LETTERS.get(key, key)}** ({c.statement}): **{d.status}** on block A (backstepping "
+            f"{_mean_sd(d.backstepping_mean, d.backstepping_sd, d.unit)} against PID "
+            f"{_mean_sd(d.pid_mean, d.pid_sd, d.unit)}, {d.n} trials each; {conf} CI {d.interval_text()}), "
+            f"**{b[key].status}** on block B ({b[key].interval_text()}). A random {pa.size}-trial block "
+            f"of block A reproduces it with probability {p:.2f} (the paper's point rule).")  # fmt: skip
+    if study.disagreements:
+        parts = [f"{_LETTERS.get(k, k)} (A: {a[k].status}, B: {b[k].status})" for k in study.disagreements]
+        lines.append(f"* **The two blocks disagree** on {', '.join(parts)}: on these claims the status "
+                     f"depends on which {len(study.seeds_a)} seeds are drawn.")  # fmt: skip
+    else:
+        lines.append("* The two blocks give the same status for every claim.")
+    open_ = [k for k in a if a[k].status == "inconclusive" or b[k].status == "inconclusive"]
+    if open_:
+        lines.append("* **Inconclusive** (a CI straddles its bound) on at least one block: "
+                     + ", ".join(_LETTERS.get(k, k) for k in open_) + ".")  # fmt: skip
+    else:
+        lines.append("* No claim is inconclusive on either block.")
+    return "\n".join(lines) + "\n"
+
+
+def tie_break_conclusions_markdown(bands: Sequence) -> str:
+    """The tie-break sweep's findings as Markdown bullets (:class:`BandRow` s): per claim, its
+    status under every band, and backstepping's effort and steady state per band."""
+    lines = []
+    for key, name in _LETTERS.items():
+        statuses = [r.decisions[key].status for r in bands]
+        text = ", ".join(f"{r.label}: {st}" for r, st in zip(bands, statuses, strict=True))
+        same = len(set(statuses)) == 1
+        lines.append(f"* {name}: " + (f"{statuses[0]} under every band" if same else text) + ".")
+    eff = ", ".join(f"{r.label}: {r.decisions['effort'].backstepping_mean:.0f}" for r in bands)
+    ss = ", ".join(f"{r.label}: {r.decisions['steady_state'].backstepping_mean:.1f}" for r in bands)
+    pid = bands[0].decisions["effort"].pid_mean
+    lines.append(f"* Backstepping's effort (rad s): {eff} (PID: {pid:.0f}); its steady-state error "
+                 f"(deg): {ss}.")  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def robustness_markdown(rows: Sequence[Mapping], title: str) -> str:

@@ -34,12 +34,13 @@ May import: the core (:mod:`fishlab.params`, :mod:`fishlab.fins`, :mod:`fishlab.
 
 from fishlab.control.allocation.api import BIAS_MODES, SOLVERS, allocate
 from fishlab.control.allocation.problem import Allocation, allocation_cost, attainable_set, random_targets
-from fishlab.control.allocation.settings import AllocationSettings
+from fishlab.control.allocation.settings import MAX_TIE_REL_TOL, AllocationSettings
 from fishlab.control.allocation.yardsticks import exhaustive_reference
 
 __all__ = [
     "Allocation",
     "AllocationSettings",
+    "MAX_TIE_REL_TOL",
     "allocate",
     "exhaustive_reference",
     "attainable_set",

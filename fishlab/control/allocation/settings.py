@@ -10,7 +10,7 @@ import numpy as np
 from fishlab.config import Bound, check_bounds, schema_keys
 from fishlab.params import ParameterError, data_path, load_toml_table
 
-__all__ = ["AllocationSettings"]
+__all__ = ["AllocationSettings", "MAX_TIE_REL_TOL"]
 
 # --- settings (data/allocation.toml) ---------------------------------------------------------
 _SCHEMA = {
@@ -65,7 +65,10 @@ _INTEGERS = {
 }  # fmt: skip
 # bounds of the tie-break band (decision 8, docs/design/allocation.md): beyond 10 % of the cost the
 # band no longer holds "nearly equal" optima of (39)
-_TIE_BOUNDS = {"tie_rel_tol": (0.0, 0.1), "tie_abs_tol": (0.0, 1e-3), "tie_floor_level": (0.0, 1.0)}
+#: The widest tie-break band the settings allow: ``rel_tol <= MAX_TIE_REL_TOL``.
+MAX_TIE_REL_TOL = 0.1
+_TIE_BOUNDS = {"tie_rel_tol": (0.0, MAX_TIE_REL_TOL), "tie_abs_tol": (0.0, 1e-3),
+               "tie_floor_level": (0.0, 1.0)}  # fmt: skip
 
 # Plausibility bounds (checked by from_toml after __post_init__): grid sizes, iteration counts and
 # populations that a solve within t_s can afford, positive weights and tolerances.
