@@ -24,11 +24,14 @@ variant at ``gamma_0 = 45 deg`` (notebooks 02 and 08); every other cell has none
 the map runs backstepping with ``K = 1`` (the one scaling defined everywhere), and the Table I and
 variant cells are also run with their identified ``K`` as reference points (:attr:`Cell.scaling`).
 
-**Statuses** use the claims' own rules: the per-trial numbers of
+**Statuses** use the paper's point rule: the per-trial numbers of
 :data:`fishlab.experiment.claims.CLAIM_ROW_KEYS` averaged by
 :func:`~fishlab.experiment.claims.claim_values_from_rows` and judged by
-:func:`~fishlab.experiment.claims.claim_holds`, exactly as notebook 06's claims table. A cell with
-a failed trial has no status (``"error"``).
+:func:`~fishlab.experiment.claims.claim_holds`, on the grid's seeds (5 per controller in the
+standard map, the paper's design). That is not notebook 06's rule (a bootstrap CI over 20 seeds,
+:mod:`fishlab.experiment.uncertainty`): each cell carries the seeds that decide it
+(:attr:`CellResult.seeds`), and notebook 06 reports how often a 5-seed block gives each status. A
+cell with a failed trial has no status (``"error"``).
 """
 
 from __future__ import annotations
@@ -311,6 +314,8 @@ class CellResult:
     cell : Cell
     trials : int
         Trials per controller.
+    seeds : tuple of int
+        The seeds that decide the cell (trial ``i`` of both controllers: ``seeds[i]``).
     errors : tuple of str
         The errors of trials that raised (then there are no values and no statuses).
     values : dict
@@ -324,6 +329,7 @@ class CellResult:
 
     cell: Cell
     trials: int
+    seeds: tuple = ()
     errors: tuple = ()
     values: dict = field(default_factory=dict)
     holds: dict = field(default_factory=dict)
@@ -341,13 +347,14 @@ def _mean(rows, key) -> float:
 
 def _reduce_cell(cell: Cell, bs_rows: list[dict], pid_rows: list[dict], t_s: float) -> CellResult:
     errors = tuple(r["error"] for r in bs_rows + pid_rows if r.get("error"))
+    seeds = tuple(int(r["seed"]) for r in bs_rows)
     if errors:
-        return CellResult(cell, len(bs_rows), errors)
+        return CellResult(cell, len(bs_rows), seeds, errors)
     values = claim_values_from_rows(bs_rows, pid_rows)
     holds = {key: claim_holds(key, bs, pid, t_s) for key, (bs, pid) in values.items()}
     extras = {name: {k: _mean(rows, k) for k in ("fins_at_bound_fraction", "wall_contact_s")}
               for name, rows in (("backstepping", bs_rows), ("pid", pid_rows))}  # fmt: skip
-    return CellResult(cell, len(bs_rows), (), values, holds, extras)
+    return CellResult(cell, len(bs_rows), seeds, (), values, holds, extras)
 
 
 def reduce_rows(grid: MapGrid, rows_by_spec: dict[TrialSpec, dict],
@@ -467,7 +474,8 @@ def summary_rows(cmap: ClaimsMap) -> list[dict]:
     Keys: ``claim`` (letter), ``key``, ``reproduced`` (count), ``cells`` (count with a status),
     ``errors`` (cells without one), ``by_facet`` (``{facet text: (reproduced, cells)}``),
     ``table_i``, ``variant`` (statuses of the K = 1 cells at the paper's decay and the full blade),
-    ``references`` (``{"Table I, identified K" / "variant, its identified K": status}``).
+    ``references`` (``{"Table I, identified K" / "variant, its identified K": status}``),
+    ``seeds`` (the seeds per controller that decide each cell).
     """
     out = []
     cells = cmap.map_results
@@ -489,5 +497,6 @@ def summary_rows(cmap: ClaimsMap) -> list[dict]:
             "table_i": first(lambda c: c.is_table_i and c.facet == ("C_M", "paper", "full")),
             "variant": first(lambda c: c.is_variant and c.facet == ("C_M", "paper", "full")),
             "references": {_reference_name(r.cell): r.status(key) for r in cmap.reference_results},
+            "seeds": len(cmap.grid.seeds),
         })  # fmt: skip
     return out

@@ -503,12 +503,14 @@ def claims_map_markdown(summary: Sequence[Mapping], results: Sequence, notes: st
                      "facets": facets, "refs": refs})  # fmt: skip
     columns = {"claim": "claim", "key": "key", "count": "reproduced in (K = 1 cells)",
                "table_i": "Table I cell (K = 1)", "variant": "variant cell (K = 1)",
-               "refs": "identified-K cells", "facets": "per facet (C_M/c4 fixed, decay, blade)"}  # fmt: skip
+               "refs": "identified-K cells", "facets": "per facet (C_M/c4 fixed, decay, blade)",
+               "seeds": "seeds per cell and controller"}  # fmt: skip
     lines.append(rows_markdown(rows, columns, title="Each claim over the map"))
     lines.append("")
     cell_rows = []
     for res in results:
-        row = {"cell": res.cell.label(), "trials": res.trials}
+        row = {"cell": res.cell.label(), "trials": res.trials,
+               "seeds": ", ".join(str(x) for x in res.seeds) if res.seeds else "-"}
         for key, (bs, pid) in (res.values or {}).items():
             mark = "yes" if res.holds[key] else "no"
             row[key] = f"{mark} ({bs:.3g} / {pid:.3g})"
@@ -516,7 +518,7 @@ def claims_map_markdown(summary: Sequence[Mapping], results: Sequence, notes: st
             row |= dict.fromkeys(("position_score", "orientation_score", "steady_state", "effort",
                                   "solve_time", "heading_steps"), "error")  # fmt: skip
         cell_rows.append(row)
-    columns = {"cell": "cell", "trials": "trials per controller",
+    columns = {"cell": "cell", "trials": "seeds per controller (point rule on their means)", "seeds": "seeds",
                "position_score": "(a) position (m)", "orientation_score": "(b) orientation (deg)",
                "steady_state": "(c) steady state (deg)", "effort": "(d) effort (rad s)",
                "solve_time": "(e) solve time (s)", "heading_steps": "(f) t >= 150 s (deg)"}  # fmt: skip
