@@ -132,6 +132,12 @@ def test_summary_table_and_figure(tiny_map):
     with pytest.raises(ValueError, match="unknown"):
         tiny_map.select(colour="red")
     text = tables.claims_map_markdown(summary, tiny_map.results, "notes")
+    said = tables.claims_map_conclusions_markdown(tiny_map)
+    for r in summary:  # the conclusions' counts are the cells' statuses, with the seeds that decide them
+        assert f"reproduced in {r['reproduced']} of {r['cells']} cells" in said and r["seeds"] == 1
+    assert "decided by 1 seed(s) per controller" in said
+    assert all(res.seeds == tiny_map.grid.seeds for res in tiny_map.results)
+    assert "| 0 |" in text  # the per-cell table lists each cell's seeds
     assert "## Beyond the paper: the claims map" in text and text.count("J3 x") >= 4
     fig, axes = claims_map_figure(tiny_map.results)
     assert axes.shape == (5, 1)

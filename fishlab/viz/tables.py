@@ -48,6 +48,7 @@ __all__ = [
     "block_summary_markdown",
     "claims_conclusions_markdown",
     "tie_break_conclusions_markdown",
+    "claims_map_conclusions_markdown",
 ]
 
 
@@ -389,6 +390,48 @@ def tie_break_conclusions_markdown(bands: Sequence) -> str:
     pid = bands[0].decisions["effort"].pid_mean
     lines.append(f"* Backstepping's effort (rad s): {eff} (PID: {pid:.0f}); its steady-state error "
                  f"(deg): {ss}.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def claims_map_conclusions_markdown(cmap) -> str:
+    """What holds where on a claims map (:class:`fishlab.experiment.claims_map.ClaimsMap`), as
+    Markdown bullets computed from it: per claim the K = 1 cells that reproduce it, per facet and
+    per ``J3`` multiplier, the cells where it holds (or fails) when they are few, and its status in
+    the identified-K reference cells; every count with the seeds per cell that decide it."""
+    cells = cmap.map_results
+    n, seeds = len(cells), len(cmap.grid.seeds)
+    lines = [f"Each of the {n} K = 1 cells is decided by {seeds} seed(s) per controller (the paper's point "
+             f"rule on their means)."]  # fmt: skip
+
+    def few(rs) -> str:
+        return "; ".join(f"J3 x {r.cell.j3_multiplier:.3g} ({r.cell.hypothesis} fixed), "
+                         f"{r.cell.gamma0_deg:g} deg, {r.cell.decay} decay, {r.cell.blade} blade"
+                         for r in rs)  # fmt: skip
+
+    for key, name in _LETTERS.items():
+        ok = [r for r in cells if not r.errors]
+        hold = [r for r in ok if r.holds[key]]
+        facets = {}
+        for r in ok:
+            text = f"{r.cell.hypothesis} fixed, {r.cell.decay} decay, {r.cell.blade} blade"
+            got, total = facets.get(text, (0, 0))
+            facets[text] = (got + r.holds[key], total + 1)
+        by_m = {}
+        for r in ok:
+            got, total = by_m.get(r.cell.j3_multiplier, (0, 0))
+            by_m[r.cell.j3_multiplier] = (got + r.holds[key], total + 1)
+        parts = [f"* **{name}**: reproduced in {len(hold)} of {len(ok)} cells"]
+        if 0 < len(ok) - len(hold) <= 6:
+            parts.append(f"; not in {few([r for r in ok if not r.holds[key]])}")
+        elif 0 < len(hold) <= 6:
+            parts.append(f"; only in {few(hold)}")
+        parts.append(". Per facet: " + ", ".join(f"{t} {g}/{tot}" for t, (g, tot) in facets.items()))
+        parts.append(". Per J3 multiplier: " + ", ".join(f"x {m:.3g} {g}/{tot}"
+                                                        for m, (g, tot) in by_m.items()))  # fmt: skip
+        refs = "; ".join(f"{'Table I' if r.cell.scaling == 'identified' else 'variant'} with its identified "
+                         f"K: {r.status(key)}" for r in cmap.reference_results)  # fmt: skip
+        parts.append(f". {refs}." if refs else ".")
+        lines.append("".join(parts))
     return "\n".join(lines) + "\n"
 
 
