@@ -9,7 +9,9 @@ the notebooks save under ``results/tables/`` and :mod:`fishlab.reproduce` collec
   fishlab.identification``);
 * :func:`summary_markdown`, :func:`claims_markdown`, :func:`robustness_markdown`,
   :func:`ablation_markdown` — section IV-B's claims, the robustness studies and the loop
-  ablation (notebook 06);
+  ablation (notebook 06); :func:`uncertainty_claims_markdown`, :func:`ablation_status_markdown`,
+  :func:`tie_break_markdown` — the claims decided with their uncertainty on two seed blocks, the
+  ablation's statuses and the tie-break band's sweep (notebook 06);
 * :func:`zn_markdown` — the paper's PID gains against Ziegler-Nichols (notebook 05);
 * :func:`comparison_markdown` — the slender-body yaw variant's comparison, and
   :func:`scaling_statistics_markdown` — fit statistics of scaling files (notebook 08);
@@ -61,6 +63,13 @@ __all__ = [
     "summary_markdown",
     "table1_markdown",
     "zn_markdown",
+    "uncertainty_claims_markdown",
+    "ablation_status_markdown",
+    "tie_break_markdown",
+    "block_summary_markdown",
+    "claims_conclusions_markdown",
+    "tie_break_conclusions_markdown",
+    "claims_map_conclusions_markdown",
 ]
 
 
@@ -244,6 +253,209 @@ def claims_markdown(claims: Mapping, experiments: Mapping, notes: str = "") -> s
     return "\n".join(lines)
 
 
+#: Claim letters in notebook 06's order (column headers of the status tables).
+_LETTERS = {"position_score": "(a) position", "orientation_score": "(b) orientation",
+            "steady_state": "(c) steady state", "effort": "(d) effort", "solve_time": "(e) solve time",
+            "heading_steps": "(f) t >= 150 s"}  # fmt: skip
+
+
+def _mean_sd(mean: float, sd: float, unit: str) -> str:
+    fmt = ".3g"
+    return f"{mean:{fmt}} +- {sd:{fmt}} {unit}" if math.isfinite(sd) else f"{mean:{fmt}} {unit}"
+
+
+def uncertainty_claims_markdown(claims: Mapping, study, notes: str = "") -> str:
+    """The claims table of notebook 06, decided with their uncertainty: per claim (``claims``:
+    :func:`fishlab.experiment.claims.paper_claims` with block A's decisions; ``study``:
+    :class:`fishlab.experiment.claims_study.ClaimsStudy`) backstepping's and PID's mean +- sample
+    std over block A, the bootstrap CI(s) of block A, the status of block A and of block B, the
+    probabilities of the paper's 5-trial blocks (point rule) of block A, the reason of a claim
+    that is not reproduced and the ablation's account; then whether the blocks agree."""
+    a, b, pa = study.decisions_a, study.decisions_b, study.probabilities_a
+    lines = ["## Section IV-B: the paper's claims in simulation (notebook 06)", ""]
+    if notes:
+        lines += [notes, ""]
+    rows = []
+    for key, c in claims.items():
+        d = a[key]
+        p = pa.probabilities[key]
+        rows.append({"statement": c.statement, "paper": c.paper, "criterion": c.criterion,
+                     "bs": _mean_sd(d.backstepping_mean, d.backstepping_sd, d.unit),
+                     "pid": _mean_sd(d.pid_mean, d.pid_sd, d.unit), "ci": d.interval_text(),
+                     "a": d.status, "b": b[key].status,
+                     "p5": f"{p['reproduced']:.2f} / {p['not reproduced']:.2f}",
+                     "reason": c.reason, "ablation": c.ablation})  # fmt: skip
+    n_a, n_b = len(study.seeds_a), len(study.seeds_b)
+    conf = f"{100 * study.settings.confidence:g} %"
+    columns = {"statement": "claim (paper)", "paper": "paper", "criterion": "criterion",
+               "bs": f"backstepping (block A, mean +- sd, {n_a} trials)", "pid": "PID (block A)",
+               "ci": f"{conf} CI, block A (paired bootstrap)", "a": "status, block A",
+               "b": f"status, block B ({n_b} trials)",
+               "p5": f"P({pa.size}-trial block: reproduced / not), block A", "reason": "reason"}  # fmt: skip
+    if any(c.ablation for c in claims.values()):
+        columns["ablation"] = "loop ablation"
+    lines.append(rows_markdown(rows, columns))
+    lines.append("")
+    if study.disagreements:
+        parts = [f"{_LETTERS.get(k, k)}: block A {a[k].status}, block B {b[k].status}"
+                 for k in study.disagreements]  # fmt: skip
+        lines.append("**Blocks A and B disagree** on " + "; ".join(parts) + ".")
+    else:
+        lines.append("Blocks A and B give the same status for every claim.")
+    lines += ["", f"Block A: seeds {study.seeds_a[0]}-{study.seeds_a[-1]}; block B: seeds "
+              f"{study.seeds_b[0]}-{study.seeds_b[-1]}; {pa.size}-trial blocks: {pa.method} of the "
+              f"{pa.blocks} blocks of block A (the paper's point rule on each block's means).", ""]
+    return "\n".join(lines)
+
+
+def block_summary_markdown(groups: Mapping[str, Mapping[str, Sequence[Mapping]]]) -> str:
+    """Means +- sample std over the trials of the error scores, effort, steady-state error and the
+    fins-at-bound share, per group and controller (``{label: {controller: [sweep rows]}}``)."""
+    keys = {"position_error_m": ("position (m)", ".3f"), "orientation_error_deg": ("angle (deg)", ".1f"),
+            "steady_state_orientation_error_deg": ("steady angle (deg)", ".1f"),
+            "effort": ("effort (rad s)", ".1f"), "fins_at_bound_fraction": ("fins at the bound", ".3f"),
+            "wall_contact_s": ("at the walls (s)", ".1f")}  # fmt: skip
+    rows = []
+    for label, by_controller in groups.items():
+        for name, trials in by_controller.items():
+            row = {"group": label, "controller": name, "trials": len(trials)}
+            for key, (_, fmt) in keys.items():
+                values = [float(r[key]) for r in trials]
+                mean = sum(values) / len(values)
+                sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 \
+                    else math.nan  # fmt: skip
+                row[key] = f"{mean:{fmt}}" + (f" +- {sd:{fmt}}" if math.isfinite(sd) else "")
+            rows.append(row)
+    columns = {"group": "trials", "controller": "controller", "trials": "n"}
+    columns |= {k: v[0] for k, v in keys.items()}
+    return rows_markdown(rows, columns)
+
+
+def ablation_status_markdown(rows: Sequence, title: str) -> str:
+    """One row per ablation case (:class:`fishlab.experiment.ablation.AblationRow`): each claim's
+    three-valued status (:meth:`AblationRow.status`, the claims table's rule) with backstepping's
+    and PID's means."""
+    table = []
+    for r in rows:
+        row = {"case": r.case.label, "trials": r.trials}
+        for key in _LETTERS:
+            bs, pid = r.claims[key]
+            row[key] = f"{r.status(key)} ({bs:.3g} / {pid:.3g})"
+        table.append(row)
+    columns = {"case": "loop", "trials": "trials per controller"} | _LETTERS
+    return rows_markdown(table, columns, title=title)
+
+
+def tie_break_markdown(bands: Sequence, title: str) -> str:
+    """The tie-break band's sweep (:class:`fishlab.experiment.claims_study.BandRow`): per band,
+    backstepping's effort and steady-state error (mean +- sample std over the seeds), the CI of
+    the effort and steady-state contrasts, and each claim's status against block A's PID."""
+    table = []
+    for r in bands:
+        eff, ss = r.decisions["effort"], r.decisions["steady_state"]
+        row = {"band": r.label + (" (the file's)" if r.default else ""), "trials": eff.n,
+               "effort": _mean_sd(eff.backstepping_mean, eff.backstepping_sd, eff.unit),
+               "steady": _mean_sd(ss.backstepping_mean, ss.backstepping_sd, ss.unit),
+               "ci": f"{eff.interval_text()}; {ss.interval_text()}"}  # fmt: skip
+        row |= {key: r.decisions[key].status for key in _LETTERS}
+        table.append(row)
+    columns = {"band": "tie-break", "trials": "trials", "effort": "backstepping effort",
+               "steady": "backstepping steady state", "ci": "95 % CIs (effort; steady state)"} | _LETTERS
+    return rows_markdown(table, columns, title=title)
+
+
+def claims_conclusions_markdown(claims: Mapping, study) -> str:
+    """The claims table's findings as Markdown bullets, every number and status from ``study``
+    (:class:`fishlab.experiment.claims_study.ClaimsStudy`) and ``claims``
+    (:func:`fishlab.experiment.claims.paper_claims` with block A's decisions): per claim block A's
+    means, CI and status, block B's status and the 5-trial-block probability; then the blocks'
+    agreement and the inconclusive claims."""
+    a, b, pa = study.decisions_a, study.decisions_b, study.probabilities_a
+    conf = f"{100 * study.settings.confidence:g} %"
+    lines = []
+    for key, c in claims.items():
+        d = a[key]
+        p = pa.probabilities[key]["reproduced"]
+        lines.append(
+            f"* **{_LETTERS.get(key, key)}** ({c.statement}): **{d.status}** on block A (backstepping "
+            f"{_mean_sd(d.backstepping_mean, d.backstepping_sd, d.unit)} against PID "
+            f"{_mean_sd(d.pid_mean, d.pid_sd, d.unit)}, {d.n} trials each; {conf} CI {d.interval_text()}), "
+            f"**{b[key].status}** on block B ({b[key].interval_text()}). A random {pa.size}-trial block "
+            f"of block A reproduces it with probability {p:.2f} (the paper's point rule).")  # fmt: skip
+    if study.disagreements:
+        parts = [f"{_LETTERS.get(k, k)} (A: {a[k].status}, B: {b[k].status})" for k in study.disagreements]
+        lines.append(f"* **The two blocks disagree** on {', '.join(parts)}: on these claims the status "
+                     f"depends on which {len(study.seeds_a)} seeds are drawn.")  # fmt: skip
+    else:
+        lines.append("* The two blocks give the same status for every claim.")
+    open_ = [k for k in a if a[k].status == "inconclusive" or b[k].status == "inconclusive"]
+    if open_:
+        lines.append("* **Inconclusive** (a CI straddles its bound) on at least one block: "
+                     + ", ".join(_LETTERS.get(k, k) for k in open_) + ".")  # fmt: skip
+    else:
+        lines.append("* No claim is inconclusive on either block.")
+    return "\n".join(lines) + "\n"
+
+
+def tie_break_conclusions_markdown(bands: Sequence) -> str:
+    """The tie-break sweep's findings as Markdown bullets (:class:`BandRow` s): per claim, its
+    status under every band, and backstepping's effort and steady state per band."""
+    lines = []
+    for key, name in _LETTERS.items():
+        statuses = [r.decisions[key].status for r in bands]
+        text = ", ".join(f"{r.label}: {st}" for r, st in zip(bands, statuses, strict=True))
+        same = len(set(statuses)) == 1
+        lines.append(f"* {name}: " + (f"{statuses[0]} under every band" if same else text) + ".")
+    eff = ", ".join(f"{r.label}: {r.decisions['effort'].backstepping_mean:.0f}" for r in bands)
+    ss = ", ".join(f"{r.label}: {r.decisions['steady_state'].backstepping_mean:.1f}" for r in bands)
+    pid = bands[0].decisions["effort"].pid_mean
+    lines.append(f"* Backstepping's effort (rad s): {eff} (PID: {pid:.0f}); its steady-state error "
+                 f"(deg): {ss}.")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def claims_map_conclusions_markdown(cmap) -> str:
+    """What holds where on a claims map (:class:`fishlab.experiment.claims_map.ClaimsMap`), as
+    Markdown bullets computed from it: per claim the K = 1 cells that reproduce it, per facet and
+    per ``J3`` multiplier, the cells where it holds (or fails) when they are few, and its status in
+    the identified-K reference cells; every count with the seeds per cell that decide it."""
+    cells = cmap.map_results
+    n, seeds = len(cells), len(cmap.grid.seeds)
+    lines = [f"Each of the {n} K = 1 cells is decided by {seeds} seed(s) per controller (the paper's point "
+             f"rule on their means)."]  # fmt: skip
+
+    def few(rs) -> str:
+        return "; ".join(f"J3 x {r.cell.j3_multiplier:.3g} ({r.cell.hypothesis} fixed), "
+                         f"{r.cell.gamma0_deg:g} deg, {r.cell.decay} decay, {r.cell.blade} blade"
+                         for r in rs)  # fmt: skip
+
+    for key, name in _LETTERS.items():
+        ok = [r for r in cells if not r.errors]
+        hold = [r for r in ok if r.holds[key]]
+        facets = {}
+        for r in ok:
+            text = f"{r.cell.hypothesis} fixed, {r.cell.decay} decay, {r.cell.blade} blade"
+            got, total = facets.get(text, (0, 0))
+            facets[text] = (got + r.holds[key], total + 1)
+        by_m = {}
+        for r in ok:
+            got, total = by_m.get(r.cell.j3_multiplier, (0, 0))
+            by_m[r.cell.j3_multiplier] = (got + r.holds[key], total + 1)
+        parts = [f"* **{name}**: reproduced in {len(hold)} of {len(ok)} cells"]
+        if 0 < len(ok) - len(hold) <= 6:
+            parts.append(f"; not in {few([r for r in ok if not r.holds[key]])}")
+        elif 0 < len(hold) <= 6:
+            parts.append(f"; only in {few(hold)}")
+        parts.append(". Per facet: " + ", ".join(f"{t} {g}/{tot}" for t, (g, tot) in facets.items()))
+        parts.append(". Per J3 multiplier: " + ", ".join(f"x {m:.3g} {g}/{tot}"
+                                                        for m, (g, tot) in by_m.items()))  # fmt: skip
+        refs = "; ".join(f"{'Table I' if r.cell.scaling == 'identified' else 'variant'} with its identified "
+                         f"K: {r.status(key)}" for r in cmap.reference_results)  # fmt: skip
+        parts.append(f". {refs}." if refs else ".")
+        lines.append("".join(parts))
+    return "\n".join(lines) + "\n"
+
+
 def robustness_markdown(rows: Sequence[Mapping], title: str) -> str:
     """Markdown table of the robustness rows (:func:`fishlab.experiment.robustness.run_robustness`,
     :func:`fishlab.experiment.claims.run_cases`): means over the trials, with ``+- std`` (sample
@@ -355,12 +567,14 @@ def claims_map_markdown(summary: Sequence[Mapping], results: Sequence, notes: st
                      "facets": facets, "refs": refs})  # fmt: skip
     columns = {"claim": "claim", "key": "key", "count": "reproduced in (K = 1 cells)",
                "table_i": "Table I cell (K = 1)", "variant": "variant cell (K = 1)",
-               "refs": "identified-K cells", "facets": "per facet (C_M/c4 fixed, decay, blade)"}  # fmt: skip
+               "refs": "identified-K cells", "facets": "per facet (C_M/c4 fixed, decay, blade)",
+               "seeds": "seeds per cell and controller"}  # fmt: skip
     lines.append(rows_markdown(rows, columns, title="Each claim over the map"))
     lines.append("")
     cell_rows = []
     for res in results:
-        row = {"cell": res.cell.label(), "trials": res.trials}
+        row = {"cell": res.cell.label(), "trials": res.trials,
+               "seeds": ", ".join(str(x) for x in res.seeds) if res.seeds else "-"}
         for key, (bs, pid) in (res.values or {}).items():
             mark = "yes" if res.holds[key] else "no"
             row[key] = f"{mark} ({bs:.3g} / {pid:.3g})"
@@ -368,7 +582,7 @@ def claims_map_markdown(summary: Sequence[Mapping], results: Sequence, notes: st
             row |= dict.fromkeys(("position_score", "orientation_score", "steady_state", "effort",
                                   "solve_time", "heading_steps"), "error")  # fmt: skip
         cell_rows.append(row)
-    columns = {"cell": "cell", "trials": "trials per controller",
+    columns = {"cell": "cell", "trials": "seeds per controller (point rule on their means)", "seeds": "seeds",
                "position_score": "(a) position (m)", "orientation_score": "(b) orientation (deg)",
                "steady_state": "(c) steady state (deg)", "effort": "(d) effort (rad s)",
                "solve_time": "(e) solve time (s)", "heading_steps": "(f) t >= 150 s (deg)"}  # fmt: skip

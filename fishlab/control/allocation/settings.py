@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from fishlab.config import Bound, check_bounds, schema_keys
 from fishlab.params import ParameterError, data_path, load_toml_table
 
-__all__ = ["AllocationSettings"]
+__all__ = ["AllocationSettings", "MAX_TIE_REL_TOL"]
 
 # --- settings (data/allocation.toml) ---------------------------------------------------------
 _SCHEMA = {
@@ -65,7 +65,10 @@ _INTEGERS = {
 }  # fmt: skip
 # bounds of the tie-break band (decision 8, docs/design/allocation.md): beyond 10 % of the cost the
 # band no longer holds "nearly equal" optima of (39)
-_TIE_BOUNDS = {"tie_rel_tol": (0.0, 0.1), "tie_abs_tol": (0.0, 1e-3), "tie_floor_level": (0.0, 1.0)}
+#: The widest tie-break band the settings allow: ``rel_tol <= MAX_TIE_REL_TOL``.
+MAX_TIE_REL_TOL = 0.1
+_TIE_BOUNDS = {"tie_rel_tol": (0.0, MAX_TIE_REL_TOL), "tie_abs_tol": (0.0, 1e-3),
+               "tie_floor_level": (0.0, 1.0)}  # fmt: skip
 
 # Plausibility bounds (checked by from_toml after __post_init__): grid sizes, iteration counts and
 # populations that a solve within t_s can afford, positive weights and tolerances.
@@ -194,6 +197,25 @@ class AllocationSettings:
         if _DEFAULT_SETTINGS is None:
             _DEFAULT_SETTINGS = cls.from_toml(data_path("allocation.toml"))
         return _DEFAULT_SETTINGS
+
+    def with_overrides(self, overrides) -> AllocationSettings:
+        """A validated copy with some values changed: ``{"section.key": value}`` in the file's
+        layout, e.g. ``{"tie_break.rel_tol": 0.05}`` (``data/allocation.toml``). An unknown key or a
+        value outside its bound raises ``ParameterError`` naming it."""
+        by_key = {f"{sec}.{key}": name for name, (sec, key) in _SOURCE.items()}
+        changes = {}
+        for key, value in dict(overrides).items():
+            if key not in by_key:
+                raise ParameterError(f"{self.source}: unknown override {key!r} "
+                                     f"(keys: {', '.join(sorted(by_key))})")  # fmt: skip
+            changes[by_key[key]] = value
+        if not changes:
+            return self
+        shown = ", ".join(f"{k} = {v!r}" for k, v in dict(overrides).items())
+        settings = replace(self, **changes, source=f"{self.source} with {shown}")
+        check_bounds(settings.source, {f.name: getattr(settings, f.name) for f in fields(settings)
+                                       if f.name in _BOUNDS}, _BOUNDS, schema_keys(_SCHEMA))  # fmt: skip
+        return settings
 
     @property
     def weights(self) -> np.ndarray:
