@@ -297,10 +297,12 @@ def test_fins_at_bound_fraction():
 
 
 def test_scaling_has_no_silent_fallback(monkeypatch):
-    def broken():
+    def broken(*args):
         raise ModuleNotFoundError("no scaling")
 
-    monkeypatch.setattr(sim, "controller_scaling", broken)
+    import fishlab.scaling.choice
+
+    monkeypatch.setattr(fishlab.scaling.choice, "controller_scaling", broken)
     with pytest.raises(ModuleNotFoundError):
         sim.resolve_scaling("identified")
     assert sim.resolve_scaling("unit") == (None, "K = 1 (unscaled)")

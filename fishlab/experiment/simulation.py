@@ -81,7 +81,7 @@ from fishlab.model import (
 )
 from fishlab.params import FinBeat, RobotParams
 from fishlab.reference import Reference, paper_reference
-from fishlab.scaling import controller_scaling, default_scaling
+from fishlab.scaling import SCALING_ENV, choose_robot
 from fishlab.settings import ExperimentConfig, LoopOptions, experiment_config
 
 __all__ = [
@@ -140,20 +140,29 @@ def scaling_kind(scaling=DEFAULT_SCALING) -> str:
 def resolve_scaling(scaling=DEFAULT_SCALING):
     """``(scaling_object_or_None, description)`` for :func:`run_trial`'s ``scaling`` argument.
 
-    ``"identified"``: ``fishlab.scaling.controller_scaling()`` (``data/scaling.toml``; an error if it
-    cannot be loaded, never a silent K = 1): the identified functions that pass their held-out
-    validation, K = 1 for the others (design record, decision 12). ``"fitted"``: every identified
-    function as fitted, ``fishlab.scaling.default_scaling()`` (for comparison). ``None`` or
-    ``"unit"``: K = 1. Anything else is used as the scaling object (``factors(beat, side)``).
+    ``"identified"``: the chosen robot's scaling as the controllers use it
+    (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_SCALING``, else ``data/scaling.toml``;
+    :func:`fishlab.scaling.controller_scaling` of it; an error if it cannot be loaded or was
+    identified for another robot file than ``FISHLAB_ROBOT``'s, never a silent K = 1): the
+    identified functions that pass their held-out validation, K = 1 for the others (design
+    record, decision 12). ``"fitted"``: every function of that file as fitted (for comparison).
+    ``None`` or ``"unit"``: K = 1. Anything else is used as the scaling object
+    (``factors(beat, side)``).
     """
     kind = scaling_kind(scaling)
     if kind == "unit":
         return None, "K = 1 (unscaled)"
-    if kind == "identified":
-        scaling = controller_scaling()
-        return scaling, f"identified (fishlab.scaling.controller_scaling(): {scaling.source})"
-    if kind == "fitted":
-        return default_scaling(), "fitted (fishlab.scaling.default_scaling(), every function as identified)"
+    if kind in ("identified", "fitted"):
+        choice = choose_robot()
+        if kind == "identified":
+            scaling = choice.scaling()
+            what = "identified (fishlab.scaling.controller_scaling(): {})"
+        else:
+            scaling = choice.fitted_scaling()
+            what = "fitted ({}, every function as identified)"
+        if scaling is None:
+            return None, f"K = 1 (the chosen scaling: {SCALING_ENV}=unit)"
+        return scaling, what.format(scaling.source)
     return scaling, repr(scaling)
 
 
@@ -486,7 +495,8 @@ def run_trial(
     duration : float, optional
         s; default ``reference.duration`` (the paper's: ``duration`` of ``data/experiment.toml``).
     robot : RobotParams, optional
-        The controller's model; default :meth:`RobotParams.paper`.
+        The controller's model; default the chosen robot (:func:`fishlab.scaling.choose_robot`:
+        ``FISHLAB_ROBOT``, else Table I, :meth:`RobotParams.paper`).
     scaling : "identified" (default), "unit", None or Scaling
         The controller's scaling functions, see :func:`resolve_scaling`.
     initial_state : array_like (6,), optional
@@ -529,7 +539,7 @@ def run_trial(
     """
     wall = time.perf_counter()
     cfg = experiment_config() if config is None else config
-    robot = RobotParams.paper() if robot is None else robot
+    robot = choose_robot().robot if robot is None else robot
     plant_robot = robot if plant_robot is None else plant_robot
     if not isinstance(robot, RobotParams) or not isinstance(plant_robot, RobotParams):
         raise ValueError("robot and plant_robot must be RobotParams")
@@ -564,8 +574,8 @@ def run_trial(
     beat_phase = 0.0 if loop.sampling == "beat_start" else 0.5 * T_p
     if isinstance(controller, str):
         name = controller
-        scaling_obj, scaling_name = resolve_scaling(scaling)
         kind = scaling_kind(scaling) if name == "backstepping" else "none"  # PID uses no model
+        scaling_obj, scaling_name = resolve_scaling(scaling) if kind != "none" else (None, "none (PID)")
         ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s)
     else:
         if not (hasattr(controller, "step") and hasattr(controller, "reset")):

@@ -76,6 +76,7 @@ gives an error row that is not cached (a re-run tries again).
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import hashlib
 import importlib.util
@@ -105,6 +106,7 @@ __all__ = [
     "ROW_KEYS",
     "LOOP_BASES",
     "TrialSpec",
+    "bias_amplitude_cap",
     "SweepRows",
     "SweepCache",
     "run_sweep",
@@ -209,7 +211,7 @@ class TrialSpec:
     duration : float or None
         s; None: the reference's own length (the paper's 240 s).
     robot : mapping
-        Overrides of ``data/robot.toml`` for the controller's model and the plant,
+        Overrides of the robot file (``robot_file``) for the controller's model and the plant,
         ``{"section.key": value}`` in the file's units (``_deg`` keys in degrees), e.g.
         ``{"body.added_inertia": -2.0e-3}`` (:meth:`RobotParams.with_overrides`).
     reference : {"paper", "circle", "figure_eight", "lawnmower"}
@@ -223,10 +225,19 @@ class TrialSpec:
         ``"identified"`` (``"default"``), ``"unit"`` or None (K = 1), a robot variant name of
         :data:`fishlab.scaling.VARIANTS` (its identified scaling file), or a scaling file path (it
         must be readable by the workers; its contents are part of the cache key).
+        ``"identified"`` is the chosen scaling (:func:`fishlab.scaling.choose_robot`:
+        ``FISHLAB_SCALING``, else ``data/scaling.toml``), written into the spec when it is made
+        (the file's path, or ``"unit"``; it stays ``"identified"`` for the shipped file). With a
+        ``robot_file``, a scaling identified for another robot is refused when the spec is
+        validated or run (:func:`fishlab.scaling.check_scaling_robot`) unless
+        ``allow_foreign_scaling``.
     gamma0_deg : float or None
-        Fin bias in deg for controller and plant; ``amplitude_max`` is capped to keep the fin in
-        the servo range (:func:`fishlab.scaling.robot_at_bias`). The identified scaling is valid
-        at 45 deg only: other biases need ``scaling="unit"`` (or a scaling identified there).
+        Fin bias in deg for controller and plant. The fin must stay in the servo range with the
+        robot's amplitude bound, ``gamma_0 - gamma_A,max >= angle_min_deg`` and ``gamma_0 +
+        gamma_A,max <= angle_max_deg``; otherwise the spec is refused (lower the bound with the
+        override ``robot = {"fin_beat.amplitude_max_deg": ...}``; :func:`bias_amplitude_cap` gives the
+        largest). The identified scaling is valid at 45 deg only: other biases need
+        ``scaling="unit"`` (or a scaling identified there).
     plant : {"plant", "averaged"}
         The simulated plant: the fin-resolved plant or the averaged model (``plant_model``).
     loop : mapping
@@ -235,6 +246,14 @@ class TrialSpec:
         (``feedback``, ``sampling``, ``latency_s`` in s, ``walls``, ``servo_model``), and
         :func:`run_trial`'s other plain options (``measurement``, ``solver``,
         ``observer_epsilon``), e.g. ``{"walls": False, "latency_s": 0.35}``.
+    robot_file : str or None
+        The robot file the overrides apply to. None when the spec is made: the chosen robot
+        (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_ROBOT``), written into the spec as an
+        absolute path; it stays None for Table I (``data/robot.toml``). Its contents are part of
+        the cache key; the workers must be able to read it.
+    allow_foreign_scaling : bool
+        Run with a scaling file identified for another robot than ``robot_file`` (the explicit
+        override; default from ``FISHLAB_ALLOW_FOREIGN_SCALING`` when the spec is made).
     """
 
     controller: str
@@ -248,10 +267,14 @@ class TrialSpec:
     gamma0_deg: float | None = None
     plant: str = "plant"
     loop: tuple[tuple[str, object], ...] = field(default_factory=dict)
+    robot_file: str | None = None
+    allow_foreign_scaling: bool | None = None
 
     def __post_init__(self):
         def put(name, value):
             object.__setattr__(self, name, value)
+
+        _resolve_choice(self, put)
 
         if self.controller not in CONTROLLERS:
             raise ValueError(f"TrialSpec.controller must be one of {CONTROLLERS}, got {self.controller!r}")
@@ -303,14 +326,20 @@ class TrialSpec:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> TrialSpec:
-        """The inverse of :meth:`to_dict`; missing fields take their defaults, unknown keys raise."""
+        """The inverse of :meth:`to_dict`; missing fields take their defaults, unknown keys raise.
+        Nothing is chosen here (no ``FISHLAB_ROBOT``/``FISHLAB_SCALING``): ``robot_file`` None is
+        ``data/robot.toml``, ``"identified"`` is ``data/scaling.toml``."""
         if not isinstance(data, Mapping):
             raise ValueError(f"TrialSpec.from_dict: expected a mapping, got {type(data).__name__}")
         names = [f.name for f in dataclasses.fields(cls)]
         unknown = [k for k in data if k not in names]
         if unknown:
             raise ValueError(f"TrialSpec: unknown field(s) {unknown} (fields: {', '.join(names)})")
-        return cls(**data)
+        token = _EXPLICIT.set(True)  # plain data says everything: robot_file None is Table I
+        try:
+            return cls(**data)
+        finally:
+            _EXPLICIT.reset(token)
 
     def to_json(self) -> str:
         """Canonical JSON (sorted keys): equal specs give equal strings."""
@@ -346,11 +375,13 @@ class TrialSpec:
 
     # --- running ------------------------------------------------------------------------------
     def validate(self) -> TrialSpec:
-        """Build the robots and gains now (they are otherwise built in the task); returns self.
+        """Build the robots and gains now (they are otherwise built in the task) and check the
+        scaling against ``robot_file``; returns self.
 
         Raises ``ParameterError``/``ValueError`` naming the override key and its bound.
         """
-        robot = _robot(self.robot, self.gamma0_deg)
+        robot = _robot(self.robot_file, self.robot, self.gamma0_deg)
+        _check_scaling(self)
         if self.plant_robot:
             _plant_robot(robot, self.plant_robot)
         if self.gains:
@@ -362,7 +393,8 @@ class TrialSpec:
         """The :func:`run_trial` arguments of this spec (robots, reference, scaling built)."""
         from fishlab import reference as references
 
-        robot = _robot(self.robot, self.gamma0_deg)
+        robot = _robot(self.robot_file, self.robot, self.gamma0_deg)
+        _check_scaling(self)
         kwargs = {
             "controller": self.controller,
             "seed": self.seed,
@@ -384,17 +416,92 @@ class TrialSpec:
         return run_trial(**self.trial_kwargs())
 
 
+# what "chosen" means for a spec: written into it when it is made (never read on a worker)
+_EXPLICIT = contextvars.ContextVar("fishlab_sweep_explicit_specs", default=False)
+
+
+def _resolve_choice(spec: TrialSpec, put) -> None:
+    """Write the chosen robot file, scaling and override (:func:`fishlab.scaling.choose_robot`)
+    into a spec being made; a spec rebuilt from its dict on a worker keeps what it says."""
+    if spec.robot_file is not None:
+        if isinstance(spec.robot_file, os.PathLike):
+            put("robot_file", os.fspath(spec.robot_file))
+        if not isinstance(spec.robot_file, str) or not spec.robot_file:
+            raise ValueError(f"TrialSpec.robot_file must be a file path or None, got {spec.robot_file!r}")
+    if spec.allow_foreign_scaling is not None and not isinstance(spec.allow_foreign_scaling, bool):
+        raise ValueError(f"TrialSpec.allow_foreign_scaling must be a bool, "
+                         f"got {spec.allow_foreign_scaling!r}")
+    if _EXPLICIT.get():
+        if spec.allow_foreign_scaling is None:
+            put("allow_foreign_scaling", False)
+        return
+    from fishlab.scaling import choose_robot
+
+    choice = choose_robot()
+    if spec.robot_file is None and not choice.is_table_i:
+        put("robot_file", str(choice.robot_file))
+    if spec.scaling in ("identified", "default") and not choice.is_default:
+        if not (choice.is_table_i and choice.scaling_file is not None
+                and choice.scaling_file == _shipped_scaling()):  # fmt: skip
+            put("scaling", choice.scaling_name())
+    if spec.allow_foreign_scaling is None:
+        put("allow_foreign_scaling", choice.allow_foreign)
+
+
+@lru_cache(maxsize=1)
+def _shipped_scaling() -> Path:
+    from fishlab.scaling import SCALING_FILE
+
+    return SCALING_FILE.resolve()
+
+
+def bias_amplitude_cap(robot, gamma0_deg: float) -> float:
+    """The largest amplitude bound in deg that keeps a fin of bias ``gamma0_deg`` (deg) in the
+    servo range: ``min(gamma_A,max, gamma_0 - angle_min, angle_max - gamma_0)``."""
+    return min(math.degrees(robot.amplitude_max), gamma0_deg - math.degrees(robot.servo_min),
+               math.degrees(robot.servo_max) - gamma0_deg)  # fmt: skip
+
+
 # the immutable parts of a trial, built once per process for each distinct spec value
 @lru_cache(maxsize=256)
-def _robot(overrides: tuple, gamma0_deg: float | None):
+def _robot(robot_file: str | None, overrides: tuple, gamma0_deg: float | None):
     from fishlab.params import RobotParams
 
-    robot = RobotParams.paper().with_overrides(dict(overrides))
+    base = RobotParams.paper() if robot_file is None else RobotParams.from_toml(robot_file)
+    robot = base.with_overrides(dict(overrides))
     if gamma0_deg is not None:
-        from fishlab.scaling import robot_at_bias
-
-        robot = robot_at_bias(robot, math.radians(gamma0_deg))
+        g = math.radians(gamma0_deg)
+        lo, hi = g - robot.amplitude_max, g + robot.amplitude_max
+        if lo < robot.servo_min - 1e-12 or hi > robot.servo_max + 1e-12:
+            cap = bias_amplitude_cap(robot, gamma0_deg)
+            fix = (f"lower the bound with robot = {{\"fin_beat.amplitude_max_deg\" = {cap:g}}}" if cap > 0
+                   else "no amplitude fits")  # fmt: skip
+            raise ParameterError(
+                f"TrialSpec.gamma0_deg = {gamma0_deg:g} deg with [fin_beat] amplitude_max_deg = "
+                f"{math.degrees(robot.amplitude_max):g} deg sweeps the fin over [{math.degrees(lo):g}, "
+                f"{math.degrees(hi):g}] deg, outside the servo range [angle_min_deg, angle_max_deg] = "
+                f"[{math.degrees(robot.servo_min):g}, {math.degrees(robot.servo_max):g}] deg of "
+                f"{robot.source}; {fix}"
+            )
+        robot = robot.with_values(gamma0=g)
     return robot
+
+
+def _check_scaling(spec: TrialSpec) -> None:
+    """With a ``robot_file``: the spec's scaling file must be identified for it (or the override)."""
+    if spec.robot_file is None or spec.scaling == "unit":
+        return
+    from fishlab.scaling import SCALING_FILE, VARIANTS, check_scaling_robot, variant_scaling_file
+
+    if spec.scaling == "identified":
+        path = SCALING_FILE
+    elif spec.scaling in VARIANTS:
+        path = variant_scaling_file(spec.scaling)
+    else:
+        path = Path(spec.scaling)
+        if not path.is_file():
+            return  # _scaling names the bad value
+    check_scaling_robot(path, spec.robot_file, bool(spec.allow_foreign_scaling))
 
 
 @lru_cache(maxsize=256)
@@ -412,10 +519,15 @@ def _toml_value(value) -> str:
 
 @lru_cache(maxsize=64)
 def _scaling(name: str):
-    """``run_trial``'s ``scaling`` argument for a spec's scaling name."""
-    if name in SCALINGS:
+    """``run_trial``'s ``scaling`` argument for a spec's scaling name: ``"unit"``, or the scaling
+    object itself (so that a worker's own ``FISHLAB_SCALING`` never enters; ``"identified"`` is the
+    shipped ``data/scaling.toml`` here, the chosen one having been written into the spec)."""
+    from fishlab.scaling import SCALING_FILE, VARIANTS, controller_scaling, variant_scaling_file
+
+    if name == "unit":
         return name
-    from fishlab.scaling import VARIANTS, controller_scaling, variant_scaling_file
+    if name == "identified":
+        return controller_scaling(SCALING_FILE)
 
     if name in VARIANTS:
         return controller_scaling(variant_scaling_file(name))
@@ -481,13 +593,15 @@ def _entry_key(spec: TrialSpec, code: str) -> str:
     h = hashlib.sha256(spec.to_json().encode() + b"\0" + code.encode())
     if spec.scaling not in SCALINGS and Path(spec.scaling).is_file():
         h.update(b"\0" + Path(spec.scaling).read_bytes())
+    if spec.robot_file is not None and Path(spec.robot_file).is_file():
+        h.update(b"\0robot\0" + Path(spec.robot_file).read_bytes())
     return h.hexdigest()[:32]
 
 
 def _task(payload: dict) -> dict:
     """One trial on a worker: ``{"row": row, "cacheable": bool}`` (never raises for the trial)."""
     start = time.perf_counter()
-    spec = TrialSpec.from_dict(payload["spec"])
+    spec = TrialSpec.from_dict(payload["spec"])  # as the client made it: no choice of this worker's
     key = payload["key"]
     here = _worker_code_hash()
     if here != payload["code"]:
@@ -776,7 +890,7 @@ def _run_distributed(payloads, scheduler, retries, progress, finished, task=None
 
 # --- grids and sweep files -------------------------------------------------------------------------
 _MAPPING_FIELDS = ("robot", "plant_robot", "gains", "loop")
-_SCALAR_FIELDS = ("duration", "reference", "scaling", "gamma0_deg", "plant")
+_SCALAR_FIELDS = ("duration", "reference", "scaling", "gamma0_deg", "plant", "robot_file")
 
 
 def grid(controllers, seeds, axes: Mapping[str, Iterable] | None = None, **fixed) -> list[TrialSpec]:
@@ -836,7 +950,7 @@ def _product(values: list[list]):
 
 _SWEEP_KEYS = {"name": str, "controllers": list, "seeds": list, "duration": float, "reference": str,
                "scaling": str, "gamma0_deg": float, "plant": str, "robot": dict, "plant_robot": dict,
-               "gains": dict, "loop": dict}  # fmt: skip
+               "gains": dict, "loop": dict, "robot_file": str, "allow_foreign_scaling": bool}  # fmt: skip
 
 
 def load_sweep(path) -> tuple[str, list[TrialSpec]]:

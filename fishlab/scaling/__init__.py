@@ -55,15 +55,19 @@ What the modules hold:
 * :mod:`.store` — the ``data/scaling*.toml`` files: :func:`scaling_toml`, :func:`write_scaling`,
   :func:`load_scaling`, :func:`default_scaling`, :func:`controller_scaling`, :data:`VARIANTS`,
   :func:`variant_scaling_file`;
-* :mod:`.cli` — ``python -m fishlab.scaling``.
+* :mod:`.choice` — which robot and scaling fishlab runs (:func:`choose_robot`: the arguments, else
+  ``FISHLAB_ROBOT`` / ``FISHLAB_SCALING``, else Table I), and the check that a scaling file was
+  identified for the robot file it is used with (:func:`check_scaling_robot`);
+* :mod:`.cli` — ``fishlab scaling`` (also ``python -m fishlab.scaling``).
 
 May import: the core (:mod:`fishlab.params`, :mod:`fishlab.fins`, :mod:`fishlab.model`,
 :mod:`fishlab.config`).
 """
 
-from fishlab.scaling import fit, steady, store
+from fishlab.scaling import choice, fit, steady, store
+from fishlab.scaling.choice import *  # noqa: F403
 from fishlab.scaling.fit import *  # noqa: F403
 from fishlab.scaling.steady import *  # noqa: F403
 from fishlab.scaling.store import *  # noqa: F403
 
-__all__ = [*steady.__all__, *fit.__all__, *store.__all__]
+__all__ = [*steady.__all__, *fit.__all__, *store.__all__, *choice.__all__]

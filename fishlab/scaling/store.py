@@ -85,6 +85,11 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def _same_robot(a: RobotParams, b: RobotParams) -> bool:
+    """The same values (the ``source`` labels aside)."""
+    return a.with_values(source="") == b.with_values(source="")
+
+
 def _fmt(value: float) -> str:
     return repr(float(value))
 
@@ -122,6 +127,9 @@ def scaling_toml(
     except ValueError:
         robot_name = str(robot_file)
     sha = _sha256(robot_file) if robot_file.is_file() else "unknown"
+    if sha != "unknown" and variant is None and not _same_robot(robot, RobotParams.from_toml(robot_file)):
+        # a robot changed in memory (with_values keeps the source): the file is not its robot
+        sha, robot_name = "unknown", f"{robot_name} (changed in memory)"
     method = (
         "plant (fishlab.model.simulate_plant) from rest to its periodic steady state (beat-start velocity "
         "change < tolerance); averaged-model equilibrium f(v_bar) + sum K fbar = 0 at the plant's "
