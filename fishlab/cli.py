@@ -1,7 +1,9 @@
 """The ``fishlab`` command line: ``reproduce``, ``table1``, ``simulate``, ``trial``, ``sweep``, ``emulate``,
-``live``.
+``live``, ``identify``, ``scaling``.
 
-Every error names the flag it is about, in that flag's units, on one line (exit code 2).
+Every error names the flag it is about, in that flag's units, on one line (exit code 2). The robot
+and scaling of every command come from ``--robot`` / ``--scaling`` (else ``FISHLAB_ROBOT`` /
+``FISHLAB_SCALING``, else Table I and its identified scaling): :func:`fishlab.scaling.choose_robot`.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import argparse
 import math
 import os
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -64,18 +67,60 @@ def _existing_file(flag: str, path) -> Path:
     return p
 
 
-def _robot(args):
-    """The robot of ``--robot FILE``, or Table I (``data/robot.toml``)."""
+def _choice(args):
+    """The robot and scaling of ``--robot``, ``--scaling`` and ``--allow-foreign-scaling``, else
+    ``FISHLAB_ROBOT``, ``FISHLAB_SCALING`` and ``FISHLAB_ALLOW_FOREIGN_SCALING``, else Table I with
+    its identified scaling (:func:`fishlab.scaling.choose_robot`)."""
     from fishlab.config import ParameterError
-    from fishlab.params import RobotParams
+    from fishlab.scaling import ROBOT_ENV, SCALING_ENV, choose_robot
 
-    if not getattr(args, "robot", None):
-        return RobotParams.paper()
-    path = _existing_file("--robot", args.robot)
+    robot, scaling = getattr(args, "robot", None), getattr(args, "scaling", None)
+    if robot:
+        _existing_file("--robot", robot)
+    if scaling and scaling not in ("identified", "unit"):
+        _existing_file("--scaling", scaling)
     try:
-        return RobotParams.from_toml(path)
+        return choose_robot(robot or None, scaling or None,
+                            getattr(args, "allow_foreign_scaling", False) or None)  # fmt: skip
     except (ParameterError, ValueError, OSError, UnicodeDecodeError) as exc:
-        raise UsageError(f"--robot {args.robot}: {exc}") from None
+        flag = ("--robot " + robot) if robot else f"{ROBOT_ENV}={os.environ.get(ROBOT_ENV)}"
+        if "scaling" in str(exc).split(":")[0] or (scaling and robot is None):
+            flag = ("--scaling " + scaling) if scaling else f"{SCALING_ENV}={os.environ.get(SCALING_ENV)}"
+        raise UsageError(f"{flag}: {exc}") from None
+
+
+def _robot(args):
+    """The robot of ``--robot FILE``, else ``FISHLAB_ROBOT``, else Table I (``data/robot.toml``)."""
+    return _choice(args).robot
+
+
+def _scaling_of(choice, flag_given: bool):
+    """The controllers' scaling of a choice (refused, naming the flag or variable, when it was
+    identified for another robot)."""
+    from fishlab.scaling import ForeignScalingError
+
+    try:
+        return choice.scaling()
+    except ForeignScalingError as exc:
+        raise UsageError(f"{'--scaling' if flag_given else 'scaling'}: {exc}") from None
+
+
+def _say_choice(choice) -> None:
+    print(f"{choice.describe()}", flush=True)
+
+
+def _add_robot_flags(p, scaling: bool = True, scaling_help: str | None = None) -> None:
+    """``--robot`` and (with ``scaling``) ``--scaling``, ``--allow-foreign-scaling``."""
+    p.add_argument("--robot", default=None,
+                   help="robot TOML file (default: $FISHLAB_ROBOT, else data/robot.toml, Table I)")
+    if scaling:
+        p.add_argument("--scaling", default=None,
+                       help=scaling_help or "backstepping's scaling functions: a scaling TOML file, "
+                       "'unit' (K = 1) or 'identified' (data/scaling.toml, Table I's); default: "
+                       "$FISHLAB_SCALING, else 'identified'. A file identified for another robot file is "
+                       "refused")  # fmt: skip
+        p.add_argument("--allow-foreign-scaling", action="store_true",
+                       help="use a scaling file identified for another robot anyway")
 
 
 def _writable_folder(flag: str, path) -> Path:
@@ -119,10 +164,16 @@ def _reproduce(args) -> int:
 
     if args.stall_timeout is not None:
         _bounded("--stall-timeout", args.stall_timeout, 0.0, 86400.0, "s", lo_open=True)
+    if args.fast and not args.results:
+        from fishlab.config import results_root
+
+        args.results = str(results_root() / "fast")  # never over the full run's results
     results = _writable_folder("--results", args.results) if args.results else None
+    choice = _choice(args)  # FISHLAB_ROBOT / FISHLAB_SCALING: checked before any notebook runs
+    _say_choice(choice)
     start = time.perf_counter()
     try:
-        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout)
+        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout, fast=args.fast)
     except RuntimeError as exc:  # a failing or stalled notebook: the whole message (cell, traceback)
         print(f"fishlab reproduce: {exc}", file=sys.stderr)
         return 2
@@ -139,10 +190,14 @@ def _table1(args) -> int:
 
 
 def _simulate(args) -> int:
-    """Open-loop plant run for fixed fin beats; prints the final state and the run time."""
-    from fishlab.model import BeatPair, simulate_plant
+    """Open-loop run for fixed fin beats on the plant (or the averaged model with the scaling);
+    prints the final state with units and the run time."""
+    from fishlab.model import BeatPair, simulate_averaged, simulate_plant
 
-    robot = _robot(args)
+    choice = _choice(args)
+    robot = choice.robot
+    if args.model == "plant" and (args.scaling or args.allow_foreign_scaling):
+        raise UsageError("--scaling: applies to --model averaged (the plant has no scaling functions)")
     _duration("--duration", args.duration, MAX_SIM_DURATION)
     _check_beat_flags(robot, (("--amp-right-deg", args.amp_right_deg), ("--amp-left-deg", args.amp_left_deg)),
                       args.zeta)  # fmt: skip
@@ -151,17 +206,28 @@ def _simulate(args) -> int:
     for beat, name in ((right, "--amp-right-deg"), (left, "--amp-left-deg")):
         robot.check_beat(beat, name)
     beats = [BeatPair(right, left)] * math.ceil(args.duration / robot.period)
+    _compile_notice(KERNELS[:1])
+    if args.model == "averaged":
+        scaling = _scaling_of(choice, bool(args.scaling))
+        print(f"{choice.describe()}; averaged model (10)")
+    else:
+        print(f"{choice.describe().split(';')[0]}; fin-resolved plant (7)")
     start = time.perf_counter()
-    traj = simulate_plant(robot, beats, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    if args.model == "averaged":
+        traj = simulate_averaged(robot, beats, [0.0] * 6, scaling=scaling)
+    else:
+        traj = simulate_plant(robot, beats, [0.0] * 6)
     elapsed = time.perf_counter() - start
     X, Y, psi, vx, vy, wz = traj.final
-    print(f"t = {traj.t[-1]:.1f} s: X = {X:.4f} m, Y = {Y:.4f} m, psi = {math.degrees(psi):.2f} deg, "
-          f"v = ({vx:.4f}, {vy:.4f}) m/s, omega = {wz:.4f} rad/s")  # fmt: skip
+    print(f"after t = {traj.t[-1]:.1f} s, from rest at the origin heading along +X:")
+    print(f"  position  X = {X:.4f} m, Y = {Y:.4f} m; heading psi = {math.degrees(psi):.2f} deg")
+    print(f"  velocity  v_cx = {vx:.4f} m/s (surge), v_cy = {vy:.4f} m/s (sway), "
+          f"omega_z = {wz:.4f} rad/s (body frame, at this instant of the beat)")  # fmt: skip
     print(f"simulated {traj.t[-1]:.0f} s in {elapsed:.3f} s ({traj.t[-1] / elapsed:.0f}x real time)")
     return 0
 
 
-#: Units of the metrics ``fishlab trial`` prints (keys of :meth:`fishlab.sim.Trial.metrics`).
+#: Units of the metrics ``fishlab trial`` prints (every key of :meth:`fishlab.sim.Trial.metrics`).
 METRIC_UNITS = {
     "position_error_m": ("position error, time mean", "m"),
     "position_error_std_m": ("position error, std over time", "m"),
@@ -169,24 +235,38 @@ METRIC_UNITS = {
     "orientation_error_std_deg": ("orientation error, std over time", "deg"),
     "effort": ("control effort, int (gamma_AR + gamma_AL) dt", "rad s"),
     "solve_time_s": ("median control-step time", "s"),
+    "steady_state_orientation_error_deg": ("orientation error, mean over the last {window:g} s", "deg"),
+    "fins_at_bound_fraction": ("fraction of steps with a fin at gamma_A,max", "-"),
+    "wall_contact_s": ("time in contact with the tank walls", "s"),
 }
 
 
 def _trial(args) -> int:
     """One closed-loop trial of the section IV-B experiment; prints the metrics of Figs. 5-8."""
+    import warnings
+
     from fishlab.experiment.simulation import run_trial
 
-    robot = _robot(args)
+    choice = _choice(args)
     if args.duration is not None:
         _duration("--duration", args.duration, MAX_SIM_DURATION)
     csv = _output_file("--save-csv", args.save_csv, (".csv",)) if args.save_csv else None
     plot = _output_file("--plot", args.plot, (".png", ".pdf", ".svg")) if args.plot else None
+    scaling = _scaling_of(choice, bool(args.scaling)) if args.controller == "backstepping" else None
+    _say_choice(choice)
+    _compile_notice()
     start = time.perf_counter()
-    trial = run_trial(args.controller, seed=args.seed, duration=args.duration, robot=robot)
+    trial = run_trial(args.controller, seed=args.seed, duration=args.duration, robot=choice.robot,
+                      scaling=scaling)  # fmt: skip
     elapsed = time.perf_counter() - start
-    for key, value in trial.metrics().items():
-        what, unit = METRIC_UNITS.get(key, ("", ""))
-        print(f"{key:28s} {value:12.6g} {unit:6s} {what}")
+    with warnings.catch_warnings(record=True) as caught:  # a metric whose window does not fit: said below
+        warnings.simplefilter("always")
+        metrics = trial.metrics()
+    for key, value in metrics.items():
+        what, unit = METRIC_UNITS[key]
+        print(f"{key:36s} {value:12.6g} {unit:6s} {what.format(window=trial.steady_state_window)}")
+    for w in {str(w.message) for w in caught}:
+        print(f"note: {w}")
     print(f"{args.controller} trial (seed {args.seed}, {trial.duration:g} s) simulated in {elapsed:.2f} s")
     if csv is not None:
         _save_trial_csv(trial, csv)
@@ -315,27 +395,30 @@ def _camera(args):
         raise UsageError(f"--camera {choice}: cannot open this {what}") from None
 
 
-def _scaling(value: str):
-    if value == "identified":
-        return "default"
-    if value == "unit":
-        return None
-    from fishlab.scaling import controller_scaling
-
-    path = _existing_file("--scaling", value)
-    try:
-        return controller_scaling(path)
-    except (ValueError, OSError) as exc:
-        raise UsageError(f"--scaling {value}: {exc}") from None
-
-
 def _live(args) -> int:
-    """A live tracking session: the real robot with --port or FISHLAB_HARDWARE=1, else the emulator."""
+    """A live tracking session: the real robot with --port or FISHLAB_HARDWARE=1, else the emulator.
+    ``--controller identification`` records the identification protocol (section IV-A) instead."""
     from fishlab.hardware.live import Session
     from fishlab.viz.explorers import make_reference
     from fishlab.viz.live_view import StatusLine
 
-    robot = _robot(args)
+    choice = _choice(args)
+    robot = choice.robot
+    protocol = None
+    if args.controller == "identification":
+        from fishlab.control.protocol import IdentificationProtocol
+        from fishlab.identification.design import IdentificationDesign
+
+        if args.scaling or args.allow_foreign_scaling:
+            raise UsageError("--scaling: the identification protocol is open loop (no scaling functions)")
+        design = IdentificationDesign.default()
+        protocol = IdentificationProtocol(robot, design.shortened() if args.short_protocol else design)
+        if args.duration is None:
+            args.duration = protocol.duration + 2.0  # the last coast logged in full
+    elif args.short_protocol:
+        raise UsageError("--short-protocol: applies to --controller identification")
+    if args.duration is None:
+        args.duration = 60.0
     _duration("--duration", args.duration, MAX_LIVE_DURATION)
     _bounded("--speed", args.speed, 0.0, 1000.0, "x real time", lo_open=True)
     if args.port and args.speed != 1.0:
@@ -344,7 +427,7 @@ def _live(args) -> int:
     if args.port and args.fast:
         raise UsageError("--fast: applies to the emulator only (a real robot runs in real time)")
     log_root = _writable_folder("--log-root", args.log_root) if args.log_root else None
-    scaling = _scaling(args.scaling)
+    scaling = _scaling_of(choice, bool(args.scaling)) if args.controller == "backstepping" else None
     camera = _camera(args)
     reference = make_reference(args.reference)
     clock = None
@@ -353,26 +436,33 @@ def _live(args) -> int:
     holder = {}
 
     def view(ref, tank_size):
-        holder["status"] = StatusLine(ref, tank_size, link_stats=lambda: _link_stats(holder.get("session")))
+        holder["status"] = StatusLine(ref, tank_size, link_stats=lambda: _link_stats(holder.get("session")),
+                                      duration=args.duration)  # fmt: skip
         return holder["status"]
 
-    session = Session(controller=args.controller, reference=reference, port=args.port, camera=camera,
-                      robot=robot, scaling=scaling, clock=clock, realtime=True if args.port else False,
-                      log_root=log_root, view=view)  # fmt: skip
+    session = Session(controller=protocol or args.controller, reference=reference, port=args.port,
+                      camera=camera, robot=robot, scaling=scaling, clock=clock,
+                      realtime=True if args.port else False, log_root=log_root, view=view)  # fmt: skip
     holder["session"] = session
     mode = "robot on " + args.port if args.port else ("emulator, simulated clock" if args.fast
                                                       else f"emulator at {args.speed:g}x real time")
-    print(f"fishlab live: {mode}, {args.controller}, reference {args.reference}, {args.duration:g} s",
+    what = (f"identification protocol ({len(protocol.schedule)} beats)" if protocol
+            else f"{args.controller}, reference {args.reference}")  # fmt: skip
+    print(f"fishlab live: {mode}, {what}, {args.duration:g} s", flush=True)
+    print(choice.describe() if args.controller == "backstepping" else choice.describe().split(";")[0],
           flush=True)  # fmt: skip
+    _compile_notice()
     try:
         result = session.run(args.duration)
     finally:
         if "status" in holder:
             holder["status"].close()
     err = result.position_error()
-    print(f"ended: {result.reason}; {len(result.t)} frames, {result.sent} commands sent; "
-          f"log: {result.log_dir}")  # fmt: skip
-    if len(err):
+    print(f"ended: {result.reason}; {result.frames_summary()}; log: {result.log_dir}")
+    if protocol is not None and result.log_dir is not None:
+        print(f"identify it with: fishlab identify --session {result.log_dir} --robot {choice.robot_file} "
+              "--out my_robot_identified.toml")  # fmt: skip
+    elif len(err):
         print(f"position error: mean {err.mean():.3f} m, final {err[-1]:.3f} m")
     if isinstance(clock, _PacedClock) and clock.achieved_speed() < 0.9 * args.speed:
         print(f"note: the computer kept up {clock.achieved_speed():.2g}x real time (asked --speed "
@@ -413,9 +503,13 @@ def _sweep(args) -> int:
     """A grid of trials (fishlab.sweep) on dask: progress bar, then a summary table of the means."""
     from fishlab.experiment.sweep import SUMMARY_KEYS, default_cache_dir, load_sweep, run_sweep, summarise
 
-    name, specs = load_sweep(args.spec)
-    out = args.out if args.out else default_cache_dir(name)
-    rows = run_sweep(specs, scheduler=args.scheduler, cache=out, name=name, progress=True)
+    choice = _choice(args)
+    _say_choice(choice)
+    with _Chosen(choice):  # the specs record the chosen files when they are made; the workers inherit
+        name, specs = load_sweep(args.spec)
+        out = args.out if args.out else default_cache_dir(name)
+        _compile_notice()
+        rows = run_sweep(specs, scheduler=args.scheduler, cache=out, name=name, progress=True)
     summary = summarise(rows)
     fields = [k for k in summary[0] if k not in ("trials", "errors", *SUMMARY_KEYS)]  # the specs' fields
     fixed = [k for k in fields if k != "controller" and len({repr(e[k]) for e in summary}) == 1]
@@ -428,9 +522,13 @@ def _sweep(args) -> int:
 
     columns = [*shown, "trials", "errors", "position (m)", "angle (deg)", "steady angle (deg)",
                "effort (rad s)", "fins at bound", "wall contact (s)", "s/trial"]  # fmt: skip
+
+    def steady(value) -> str:
+        return f"{value:.1f}" if math.isfinite(value) else "-"
+
     table = [[cell(e[k]) for k in shown] + [str(e["trials"]), str(e["errors"]),
               f"{e['position_error_m']:.3f}", f"{e['orientation_error_deg']:.1f}",
-              f"{e['steady_state_orientation_error_deg']:.1f}", f"{e['effort']:.1f}",
+              steady(e["steady_state_orientation_error_deg"]), f"{e['effort']:.1f}",
               f"{100 * e['fins_at_bound_fraction']:.0f} %", f"{e['wall_contact_s']:.1f}",
               f"{e['wall_time_s']:.2f}"] for e in summary]  # fmt: skip
     widths = [max(len(c), *(len(r[i]) for r in table)) for i, c in enumerate(columns)]
@@ -443,7 +541,40 @@ def _sweep(args) -> int:
     print(f"sweep {rows.name}: {len(rows)} trials ({rows.executed} run now, {rows.cached} from the cache, "
           f"{len(errors)} failed); rows in {rows.cache_dir}/trials.jsonl")  # fmt: skip
     print(f"the same for all: {common}")
+    ran = [e for e in summary if e["trials"] > e["errors"]]
+    if any(not math.isfinite(e["steady_state_orientation_error_deg"]) for e in ran):
+        from fishlab.settings import experiment_config
+
+        print(f"steady angle '-': the trials are shorter than the steady-state window "
+              f"({experiment_config().steady_state_window:g} s, [metrics] steady_state_window of "
+              "data/experiment.toml), so it is not defined")  # fmt: skip
     return 1 if errors else 0
+
+
+class _Chosen:
+    """Within the block, ``FISHLAB_ROBOT``/``FISHLAB_SCALING``/``FISHLAB_ALLOW_FOREIGN_SCALING`` are
+    the choice's (restored after): what the flags chose reaches the specs and a local cluster's
+    workers."""
+
+    def __init__(self, choice):
+        self.env = choice.environment()
+        self.saved: dict = {}
+
+    def __enter__(self):
+        from fishlab.scaling import FOREIGN_ENV
+
+        self.saved = {k: os.environ.get(k) for k in (*self.env, FOREIGN_ENV)}
+        os.environ.pop(FOREIGN_ENV, None)
+        os.environ.update(self.env)
+        return self
+
+    def __exit__(self, *exc):
+        for key, value in self.saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        return False
 
 
 def _add_sweep_parser(sub) -> None:
@@ -458,7 +589,61 @@ def _add_sweep_parser(sub) -> None:
                    help="dask scheduler address (tcp://host:8786) or 'serial' (default: a local cluster, "
                    "one worker per core)")  # fmt: skip
     p.add_argument("--out", default=None, help="cache folder (default: results/sweeps/<name>/)")
+    p.add_argument("--robot", default=None,
+                   help="the robot file every trial's overrides apply to (default: $FISHLAB_ROBOT, else "
+                        "data/robot.toml, Table I)")  # fmt: skip
+    p.add_argument("--scaling", default=None,
+                   help="what scaling = 'identified' means for the trials: a scaling TOML file, 'unit' or "
+                        "'identified' (default: $FISHLAB_SCALING, else data/scaling.toml); refused when "
+                        "identified for another robot file")  # fmt: skip
+    p.add_argument("--allow-foreign-scaling", action="store_true",
+                   help="use a scaling file identified for another robot anyway")
     p.set_defaults(func=_sweep)
+
+
+def _identify(args) -> int:
+    from fishlab.identification import cli
+
+    return cli.run(args, args.subparser, args.argv)
+
+
+def _scaling_command(args) -> int:
+    from fishlab.scaling import cli
+
+    _compile_notice()
+    return cli.run(args, args.subparser)
+
+
+#: The entry kernels a closed-loop run compiles (module, dispatcher): the plant, the allocation, the
+#: observer. Their numba cache index tells whether a run will compile them first.
+KERNELS = (("fishlab.model", "_plant_beat"), ("fishlab.control.allocation.kernels", "fast_solve"),
+           ("fishlab.identification.observer", "_advance_kernel"))  # fmt: skip
+
+
+def kernels_cached(kernels=KERNELS) -> bool:
+    """Whether numba's on-disk cache holds compiled code for every kernel of ``kernels`` (its index
+    file exists and matches the source file's time stamp and size, as numba checks it when
+    loading); True when that cannot be told (no warning is better than a wrong one)."""
+    import importlib
+
+    try:
+        for module, name in kernels:
+            dispatcher = getattr(importlib.import_module(module), name)
+            if not dispatcher._cache._cache_file._load_index():  # numba's own check (private API)
+                return False
+    except Exception:
+        return True
+    return True
+
+
+def _compile_notice(kernels=KERNELS) -> None:
+    """Say so on stderr when the numba kernels are not in the cache yet (a first run compiles
+    them: about a minute on an idle 2-core machine, several on a loaded one; later runs load
+    them in a second)."""
+    if not kernels_cached(kernels):
+        print("fishlab: first run: compiling the numba kernels into the cache (about 1 minute on an idle "
+              "2-core machine, several on a loaded one; only once, later runs start at once) ...",
+              file=sys.stderr, flush=True)  # fmt: skip
 
 
 # --- the parser --------------------------------------------------------------------------------
@@ -474,7 +659,12 @@ def build_parser() -> argparse.ArgumentParser:
         return sub.add_parser(name, help=help_text, description=help_text, formatter_class=_Formatter)
 
     p = command("reproduce", "execute every notebook headless into results/ (figures, summary.md)")
-    p.add_argument("--results", default=None, help="output folder (default: <repository>/results)")
+    p.add_argument("--results", default=None,
+                   help="output folder (default: $FISHLAB_RESULTS, else <repository>/results; with --fast "
+                        "its subfolder fast/)")  # fmt: skip
+    p.add_argument("--fast", action="store_true",
+                   help="shortened horizons (FISHLAB_FAST=1, as the tests run the notebooks): minutes, "
+                        "not the reproduction's numbers")  # fmt: skip
     p.add_argument("--only", nargs="*", default=None, help="run only notebooks whose names contain these")
     p.add_argument("--stall-timeout", type=float, default=None,
                    help="s without output and without kernel CPU use before a notebook counts as "
@@ -482,11 +672,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_reproduce)
 
     p = command("table1", "print Table I and the derived constants")
-    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    _add_robot_flags(p, scaling=False)
     p.set_defaults(func=_table1)
 
-    p = command("simulate", "open-loop plant run with fixed fin beats")
-    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    p = command("simulate", "open-loop run with fixed fin beats (the plant, or the averaged model)")
+    _add_robot_flags(p, scaling_help="the averaged model's scaling functions (--model averaged): a scaling "
+                     "TOML file, 'unit' (K = 1) or 'identified'; default: $FISHLAB_SCALING, else "
+                     "'identified'")  # fmt: skip
+    p.add_argument("--model", choices=("plant", "averaged"), default="plant",
+                   help="the fin-resolved plant (7) or the averaged model (10) with the scaling")
     p.add_argument("--amp-right-deg", type=float, default=30.0, help="right fin amplitude gamma_AR (deg)")
     p.add_argument("--amp-left-deg", type=float, default=30.0, help="left fin amplitude gamma_AL (deg)")
     p.add_argument("--zeta", type=float, default=3.0, help="power-to-recovery ratio zeta_f of both fins (-)")
@@ -497,7 +691,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("controller", choices=("backstepping", "pid"))
     p.add_argument("--seed", type=int, default=0, help="initial condition and camera noise seed")
     p.add_argument("--duration", type=float, default=None, help="s (default: data/experiment.toml)")
-    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    _add_robot_flags(p)
     p.add_argument("--save-csv", default=None, metavar="PATH", help="write the trajectory as CSV (SI units)")
     p.add_argument("--plot", default=None, metavar="PATH", help="save a plot (.png, .pdf or .svg)")
     p.set_defaults(func=_trial)
@@ -505,7 +699,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
 
     p = command("emulate", "a virtual robot behind a pseudo-terminal (radio link only; prints the port)")
-    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
+    _add_robot_flags(p, scaling=False)
     p.add_argument("--x", type=float, default=1.15, help="initial X in the tank (m)")
     p.add_argument("--y", type=float, default=0.6, help="initial Y in the tank (m)")
     p.add_argument("--psi-deg", type=float, default=0.0, help="initial heading (deg)")
@@ -518,20 +712,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None,
                    help="camera index, video file, or 'emulator' (default: 'emulator' without --port, "
                         "camera 0 with --port)")  # fmt: skip
-    p.add_argument("--controller", choices=("backstepping", "pid"), default="backstepping",
-                   help="outer-loop controller")
+    p.add_argument("--controller", choices=("backstepping", "pid", "identification"), default="backstepping",
+                   help="outer-loop controller, or 'identification': record the identification protocol "
+                        "of section IV-A (open loop) for `fishlab identify`")  # fmt: skip
+    p.add_argument("--short-protocol", action="store_true",
+                   help="with --controller identification: the shortened protocol of the tests (fewer "
+                        "averaged beats)")  # fmt: skip
     p.add_argument("--reference", choices=("paper", "circle", "figure_eight", "lawnmower"), default="paper",
                    help="reference trajectory")  # fmt: skip
-    p.add_argument("--robot", default=None, help="robot TOML file (default: data/robot.toml)")
-    p.add_argument("--scaling", default="identified",
-                   help="backstepping's scaling functions: 'identified', 'unit' (K = 1) or a scaling "
-                        "TOML file")
-    p.add_argument("--duration", type=float, default=60.0, help="session length (s)")
+    _add_robot_flags(p)
+    p.add_argument("--duration", type=float, default=None,
+                   help="session length (s; default 60, the protocol's length + 2 s for identification)")
     p.add_argument("--speed", type=float, default=1.0,
                    help="emulator only: session time runs this many times faster than the wall clock")
     p.add_argument("--fast", action="store_true", help="emulator only: simulated clock, as fast as possible")
     p.add_argument("--log-root", default=None, help="folder of session logs (default: data/sessions)")
     p.set_defaults(func=_live)
+
+    from fishlab.identification import cli as identification_cli
+    from fishlab.scaling import cli as scaling_cli
+
+    p = sub.add_parser("identify", help="identify C_D, C_L, C_M, lambda from a session log into a robot file",
+                       description=textwrap.fill(identification_cli.DESCRIPTION, 100),
+                       formatter_class=_Formatter)  # fmt: skip
+    identification_cli.add_arguments(p)
+    p.set_defaults(func=_identify, subparser=p)
+
+    p = sub.add_parser("scaling", help="identify the scaling functions K_fx, K_fy, K_m into a scaling file",
+                       description=textwrap.fill(scaling_cli.DESCRIPTION, 100),
+                       formatter_class=_Formatter)  # fmt: skip
+    scaling_cli.add_arguments(p)
+    p.set_defaults(func=_scaling_command, subparser=p)
     return parser
 
 
@@ -539,7 +750,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fishlab`` console script."""
     from fishlab.config import ParameterError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv[1:]  # the command's own arguments (recorded by `fishlab identify --out`)
     try:
         code = args.func(args)
         sys.stdout.flush()

@@ -8,9 +8,14 @@
 * solve time: the median wall-clock time of a control step;
 * fins at the bound: the fraction of control steps in which either commanded amplitude lies
   within a tolerance of ``gamma_A,max`` (how often the inner loop saturates).
+
+A metric over a time window (the steady state's last 40 s, the heading response from 150 s) is
+NaN when the run does not cover its window, with a :class:`MetricWindowWarning` naming it.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 
@@ -26,6 +31,8 @@ __all__ = [
     "error_score",
     "control_effort",
     "steady_state_mean",
+    "window_fits",
+    "MetricWindowWarning",
 ]
 
 #: The keys of :meth:`fishlab.experiment.simulation.Trial.metrics` and of each controller's entry in
@@ -99,14 +106,39 @@ def control_effort(beat_start, beat_period, amplitude_right, amplitude_left, t_e
     return float(np.sum((aR + aL) * overlap))
 
 
+class MetricWindowWarning(UserWarning):
+    """A metric's time window does not fit the series it is asked of: the metric is NaN."""
+
+
+def window_fits(t, window: float, t_from: float | None = None) -> bool:
+    """Whether a window of ``window`` s ending at the last time of ``t`` (s), or the window from
+    ``t_from`` s to the end, lies inside the series (with a millisecond of slack)."""
+    t = np.asarray(t, dtype=float)
+    if t.size == 0:
+        return False
+    if t_from is not None:
+        return bool(t[-1] > t_from)
+    return bool(t[-1] - t[0] >= window - 1e-3)
+
+
 def steady_state_mean(t, error, window: float) -> float:
-    """Mean of ``error`` over the last ``window`` s of the uniform time grid ``t`` (s)."""
+    """Mean of ``error`` over the last ``window`` s of the uniform time grid ``t`` (s).
+
+    A series shorter than ``window`` has no steady state to average: the result is NaN, with a
+    :class:`MetricWindowWarning` naming the window and the series' length (it would otherwise
+    be the mean over the whole run, under another name).
+    """
     t = _finite(t, "t")
     e = _finite(error, "error")
     if t.shape != e.shape or t.ndim != 1 or t.size == 0:
         raise ValueError("steady_state_mean: t and error must be equal-length 1-D arrays")
     if not window > 0:
         raise ValueError(f"steady_state_mean: window must be > 0 s, got {window}")
+    if not window_fits(t, window):
+        warnings.warn(f"the steady-state window ({window:g} s, [metrics] steady_state_window of "
+                      f"data/experiment.toml) is longer than the {t[-1] - t[0]:g} s run: the steady-state "
+                      "error is NaN (run at least that long)", MetricWindowWarning, stacklevel=2)  # fmt: skip
+        return float("nan")
     return float(e[t >= t[-1] - window].mean())
 
 

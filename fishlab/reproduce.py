@@ -16,17 +16,19 @@ ipykernel has no unencrypted TCP channel to warn about.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 from fishlab.config import CHECKOUT, results_root
-from fishlab.params import RobotParams
 from fishlab.viz.tables import table1_markdown
 
-__all__ = ["NOTEBOOK_DIR", "STALL_TIMEOUT", "StallWatchdog", "notebooks", "reproduce", "write_summary"]
+__all__ = ["NOTEBOOK_DIR", "STALL_TIMEOUT", "StallWatchdog", "notebooks", "reproduce", "write_summary",
+           "record_provenance", "PROVENANCE_FILE"]
 
 #: The checkout's ``notebooks/`` (None for an installed wheel: the notebooks are not in it).
 NOTEBOOK_DIR: Path | None = CHECKOUT / "notebooks" if CHECKOUT is not None else None
@@ -50,14 +52,56 @@ def notebooks() -> list[Path]:
     return sorted(NOTEBOOK_DIR.glob("[0-9][0-9]_*.ipynb"))
 
 
-def write_summary(results: Path, timings: dict[str, float]) -> Path:
-    """Write ``results/summary.md`` from Table I (or the robot file ``FISHLAB_ROBOT`` names) and
-    ``results/tables/*.md``."""
-    robot_file = os.environ.get("FISHLAB_ROBOT")
-    robot = RobotParams.from_toml(robot_file) if robot_file else None
-    parts = ["# fishlab reproduction summary", "", table1_markdown(robot)]
+#: Per notebook, the robot and scaling its last run was given (``results/tables/provenance.json``).
+PROVENANCE_FILE = "provenance.json"
+
+
+def _provenance(results: Path) -> dict:
+    path = results / "tables" / PROVENANCE_FILE
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def record_provenance(results: Path, notebook: str, choice, fast: bool) -> None:
+    """Record in ``results/tables/provenance.json`` that ``notebook`` (a stem, ``"06_trajectory_tracking"``)
+    ran with ``choice`` (:class:`fishlab.scaling.RobotChoice`) just now."""
+    table = _provenance(results)
+    table[notebook] = {"robot": str(choice.robot_file), "robot_sha256": choice.robot_sha256,
+                       "scaling": choice.scaling_name(), "describe": choice.describe(), "fast": bool(fast),
+                       "finished": datetime.now(UTC).isoformat(timespec="seconds")}  # fmt: skip
+    out = results / "tables" / PROVENANCE_FILE
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(table, indent=1, sort_keys=True) + "\n")
+
+
+def write_summary(results: Path, timings: dict[str, float], choice=None) -> Path:
+    """Write ``results/summary.md``: the robot's parameters (Table I, or the chosen robot file,
+    :func:`fishlab.scaling.choose_robot`) and ``results/tables/*.md``, each table headed by the
+    robot and scaling the notebook that wrote it ran with (``provenance.json``; "unknown" for a
+    table no run of :func:`reproduce` recorded)."""
+    from fishlab.scaling import choose_robot
+
+    choice = choose_robot() if choice is None else choice
+    robot = None if choice.is_table_i else choice.robot
+    parts = ["# fishlab reproduction summary", "",
+             f"Run with {choice.describe()}. Each table below names the robot and scaling its notebook ran "
+             "with; notebook 08's variant tables and notebook 09's cells vary that robot as they say.", "",
+             table1_markdown(robot)]  # fmt: skip
+    provenance = _provenance(results)
     for table in sorted((results / "tables").glob("*.md")):
-        parts.append(table.read_text())
+        prefix = table.stem.split("_", 1)[0]
+        runs = [(name, p) for name, p in sorted(provenance.items()) if name.split("_", 1)[0] == prefix]
+        text = table.read_text()
+        if runs:
+            name, p = runs[-1]
+            fast = " (fast mode: shortened horizons)" if p["fast"] else ""
+            line = f"*{name} ran with {p['describe']}{fast}, finished {p['finished']}.*"
+        else:
+            line = "*Robot and scaling unknown: no run of fishlab reproduce recorded this table.*"
+        head, _, rest = text.partition("\n")  # after the table's own heading
+        parts.append(f"{head}\n\n{line}\n{rest}" if head.startswith("#") else f"{line}\n\n{text}")
     if timings:
         parts += ["## Notebook run times", "", "| notebook | seconds |", "|---|---|"]
         parts += [f"| {name} | {sec:.1f} |" for name, sec in timings.items()]
@@ -170,8 +214,13 @@ def _kernel_config(runtime: Path):
 
 
 def reproduce(results: Path | None = None, only: list[str] | None = None, timeout: int = 1800,
-              stall_timeout: float | None = None) -> Path:
+              stall_timeout: float | None = None, fast: bool = False) -> Path:
     """Execute the notebooks (all, or those whose names contain one of ``only``) into ``results``.
+
+    The notebooks run with the chosen robot and scaling (:func:`fishlab.scaling.choose_robot`:
+    ``FISHLAB_ROBOT``, ``FISHLAB_SCALING``, else Table I), handed to their kernels as absolute
+    paths and recorded per notebook for ``summary.md``. ``fast``: ``FISHLAB_FAST=1`` in the
+    kernels (the tests' shortened horizons).
 
     Shows one progress bar per notebook over its code cells (with the running cell and its
     elapsed time as a heartbeat). ``timeout`` (s) bounds each cell; ``stall_timeout`` (s, default
@@ -181,6 +230,34 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     ``RuntimeError`` naming the notebook and cell that failed, or stalled twice; the partially
     executed notebook is still written for inspection.
     """
+    stall = STALL_TIMEOUT if stall_timeout is None else float(stall_timeout)
+    if not (math.isfinite(stall) and stall > 0):
+        raise ValueError(f"reproduce: stall_timeout = {stall_timeout!r} s must be > 0")
+    notebooks()  # a checkout's, or the error saying how to get them
+    results = Path(results) if results else results_root()
+    (results / "notebooks").mkdir(parents=True, exist_ok=True)
+    (results / "tables").mkdir(parents=True, exist_ok=True)
+    from fishlab.scaling import choose_robot
+
+    choice = choose_robot()  # a bad FISHLAB_ROBOT / FISHLAB_SCALING fails here, before any notebook
+    os.environ["FISHLAB_RESULTS"] = str(results.resolve())
+    os.environ["FISHLAB_HEADLESS"] = "1"  # nobody presses buttons here: notebook 07 waits for its session
+    given = {"FISHLAB_FAST": "1"} if fast else {}
+    # your own robot (the notebooks' set-up cells): absolute paths, the kernels run in notebooks/
+    given.update(choice.environment())
+    saved = {name: os.environ.get(name) for name in given}
+    os.environ.update(given)
+    try:
+        return _run_notebooks(results, only, timeout, stall, choice, fast)
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
+def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast: bool) -> Path:
     import tempfile
 
     import nbformat
@@ -188,19 +265,7 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     from nbclient.exceptions import CellExecutionError, DeadKernelError
     from tqdm.auto import tqdm
 
-    stall = STALL_TIMEOUT if stall_timeout is None else float(stall_timeout)
-    if not (math.isfinite(stall) and stall > 0):
-        raise ValueError(f"reproduce: stall_timeout = {stall_timeout!r} s must be > 0")
     todo_all = notebooks()
-    results = Path(results) if results else results_root()
-    (results / "notebooks").mkdir(parents=True, exist_ok=True)
-    (results / "tables").mkdir(parents=True, exist_ok=True)
-    os.environ["FISHLAB_RESULTS"] = str(results.resolve())
-    os.environ["FISHLAB_HEADLESS"] = "1"  # nobody presses buttons here: notebook 07 waits for its session
-    # your own robot (notebook parameter cells): absolute paths, the kernels run in notebooks/
-    for name in ("FISHLAB_ROBOT", "FISHLAB_SCALING"):
-        if os.environ.get(name):
-            os.environ[name] = str(Path(os.environ[name]).resolve())
     todo = [nb for nb in todo_all if not only or any(key in nb.name for key in only)]
     if not todo:
         raise RuntimeError(f"no notebook matches {only!r} in {NOTEBOOK_DIR}")
@@ -254,7 +319,8 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
                     bar.close()
         timings[path.name] = time.perf_counter() - start
         nbformat.write(nb, results / "notebooks" / path.name)
-    return write_summary(results, timings)
+        record_provenance(results, path.stem, choice, fast)
+    return write_summary(results, timings, choice)
 
 
 def _number(code_cells: list[int], cell_index: int) -> int:

@@ -290,6 +290,8 @@ def paper_claims(experiment: Experiment, design: Experiment | None = None, ablat
                 parts.append(f"it touches the tank walls for {d['wall_contact_s']:.0f} s")
             if key == "heading_steps" and not math.isfinite(bs):
                 parts = ["the trials are shorter than 150 s"]
+            if key == "steady_state" and not math.isfinite(bs):
+                parts = ["the trials are shorter than the steady-state window"]
             if design_values is not None:
                 dbs, dpid = design_values[key]
                 there = _holds(key, dbs, dpid, t_s)

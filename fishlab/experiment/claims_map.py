@@ -14,10 +14,15 @@ on any dask cluster). The axes:
   be the measured quantity). ``m = J3_variant / J3`` (5.43) with ``C_M`` fixed is the slender-body
   variant :meth:`fishlab.params.RobotParams.with_slender_body_yaw_inertia` (exactly its ``J_az``);
 * **the fin bias** ``gamma_0`` (deg; not in the paper, docs/design.md, decision 5): the amplitude
-  bound is capped to keep the fin in the servo range (:func:`fishlab.scaling.robot_at_bias`);
+  bound is capped to keep the fin in the servo range (the spec's override
+  ``fin_beat.amplitude_max_deg``, :func:`fishlab.experiment.sweep.bias_amplitude_cap`);
 * **the auxiliary decay** ``zeta_1 .. zeta_4`` of (23): the paper's values or ten times faster
   (``"paper"``, ``"fast"``; the PID has no such gains, so its trials are shared by both);
 * **the blade element** of the plant: ``"full"`` or ``"reduced"`` (:data:`fishlab.model.BLADE_MODELS`).
+
+**The base robot** is Table I, or your own robot file (``FISHLAB_ROBOT``, with its scaling
+``FISHLAB_SCALING`` for the identified-K cell; :func:`fishlab.scaling.choose_robot`); the
+variant's reference cell exists only for Table I, whose variant its scaling file was identified for.
 
 **Scaling rule.** The identified scaling functions exist only for Table I and the slender-body
 variant at ``gamma_0 = 45 deg`` (notebooks 02 and 08); every other cell has none. So every cell of
@@ -36,14 +41,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 from fishlab.control.backstepping import BacksteppingGains
 from fishlab.experiment.claims import claim_holds, claim_values_from_rows, status_word
-from fishlab.experiment.sweep import TrialSpec, default_cache_dir, run_sweep
+from fishlab.experiment.sweep import TrialSpec, bias_amplitude_cap, default_cache_dir, run_sweep
 from fishlab.model import BLADE_MODELS
 from fishlab.params import RobotParams
+from fishlab.scaling import choose_robot
 from fishlab.settings import ExperimentConfig
 
 __all__ = [
@@ -84,9 +89,10 @@ _CELL_SCALINGS = ("unit", "identified", "slender_body_yaw")
 _VARIANT_SCALING = "slender_body_yaw"
 
 
-@lru_cache(maxsize=1)
 def _table_i() -> RobotParams:
-    return RobotParams.paper()
+    """The map's base robot: the chosen robot (:func:`fishlab.scaling.choose_robot`), Table I
+    unless ``FISHLAB_ROBOT`` names another file."""
+    return choose_robot().robot
 
 
 def variant_multiplier(robot: RobotParams | None = None) -> float:
@@ -137,6 +143,9 @@ class Cell:
                               ("scaling", _CELL_SCALINGS)):  # fmt: skip
             if getattr(self, name) not in allowed:
                 raise ValueError(f"Cell.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.scaling == _VARIANT_SCALING and not choose_robot().is_table_i:
+            raise ValueError(f"Cell: the {_VARIANT_SCALING!r} scaling is identified for Table I's variant "
+                             f"only, not for {choose_robot().robot_file}")  # fmt: skip
         if self.scaling != "unit":
             robot = _table_i()
             want = 1.0 if self.scaling == "identified" else variant_multiplier(robot)
@@ -196,7 +205,11 @@ class Cell:
         robot = _table_i()
         bias = None if _same(self.gamma0_deg, math.degrees(robot.gamma0)) else self.gamma0_deg
         loop = {} if self.blade == "full" else {"blade": self.blade}
-        return {"duration": duration, "robot": self.robot_overrides(), "gamma0_deg": bias, "loop": loop}
+        overrides = self.robot_overrides()
+        if bias is not None and bias_amplitude_cap(robot, bias) < math.degrees(robot.amplitude_max):
+            # the amplitude bound that keeps the fin in the servo range at this bias
+            overrides["fin_beat.amplitude_max_deg"] = bias_amplitude_cap(robot, bias)
+        return {"duration": duration, "robot": overrides, "gamma0_deg": bias, "loop": loop}
 
     def specs(self, seeds, duration: float | None) -> tuple[list[TrialSpec], list[TrialSpec]]:
         """``(backstepping specs, PID specs)`` of this cell, one per seed, the default loop.
@@ -280,6 +293,8 @@ class MapGrid:
         if self.references:
             bias = math.degrees(_table_i().gamma0)
             for m, scaling in ((1.0, "identified"), (variant_multiplier(), _VARIANT_SCALING)):
+                if scaling == _VARIANT_SCALING and not choose_robot().is_table_i:
+                    continue  # the variant's scaling is Table I's variant's: no reference cell here
                 if any(_same(m, x) for x in self.multipliers):
                     out.append(Cell(m, "C_M", bias, "paper", "full", scaling))
         return out

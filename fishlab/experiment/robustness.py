@@ -7,7 +7,8 @@ The section IV-B comparison (both controllers, the default loop) under
   +-20 % (``TrialSpec.plant_robot``), the controllers keep Table I and the identified scaling;
 * **the fin bias** (``"bias"``): ``gamma_0`` in {30, 45, 60} deg for controller and plant, with
   ``K = 1`` (the identified scaling is valid at 45 deg only; at 30 deg the servo range caps the
-  amplitude at 30 deg, :func:`fishlab.scaling.robot_at_bias`);
+  amplitude bound at 30 deg, the spec's override ``fin_beat.amplitude_max_deg``,
+  :func:`fishlab.experiment.sweep.bias_amplitude_cap`);
 * **other references** (``"reference"``): circle, figure-eight and lawnmower survey, each over its
   own length, identified scaling.
 
@@ -28,8 +29,9 @@ import numpy as np
 
 from fishlab import reference as references
 from fishlab.experiment.simulation import CONTROLLERS, Experiment
-from fishlab.experiment.sweep import REFERENCES, TrialSpec, default_cache_dir, run_sweep
+from fishlab.experiment.sweep import REFERENCES, TrialSpec, bias_amplitude_cap, default_cache_dir, run_sweep
 from fishlab.params import RobotParams
+from fishlab.scaling import choose_robot
 
 __all__ = [
     "STUDIES",
@@ -93,8 +95,10 @@ class RobustnessCase:
 
 
 def robustness_cases(robot: RobotParams | None = None) -> list[RobustnessCase]:
-    """The cases of the module docstring, in table order (mismatch, bias, references)."""
-    robot = RobotParams.paper() if robot is None else robot
+    """The cases of the module docstring, in table order (mismatch, bias, references), for
+    ``robot`` (default the chosen robot, :func:`fishlab.scaling.choose_robot`; the specs run on the
+    chosen robot file, so pass the robot it gives)."""
+    robot = choose_robot().robot if robot is None else robot
     cases = []
     for key, name, plain, tex in _MISMATCH:
         for k in MISMATCH_FACTORS:
@@ -102,13 +106,15 @@ def robustness_cases(robot: RobotParams | None = None) -> list[RobustnessCase]:
             cases.append(RobustnessCase("mismatch", f"{plain} {pct:+d} %", f"{tex} ${pct:+d}$ %",
                                         {"plant_robot": {key: k * getattr(robot, name)}}))  # fmt: skip
     for g in BIASES_DEG:
-        amp = min(math.degrees(robot.amplitude_max), g - math.degrees(robot.servo_min),
-                  math.degrees(robot.servo_max) - g)  # fmt: skip
+        amp = bias_amplitude_cap(robot, g)
         bias = None if math.isclose(g, math.degrees(robot.gamma0)) else g
+        spec = {"gamma0_deg": bias, "scaling": "unit"}
+        if bias is not None and amp < math.degrees(robot.amplitude_max):
+            spec["robot"] = {"fin_beat.amplitude_max_deg": amp}  # the fin stays in the servo range
         cases.append(RobustnessCase(
             "bias", f"gamma_0 {g:g} deg (A_max {amp:.0f} deg), K = 1",
             rf"$\gamma_0$ = {g:g}°" + "\n" + rf"($\gamma_{{A,\max}}$ = {amp:.0f}°, $K$ = 1)",
-            {"gamma0_deg": bias, "scaling": "unit"}))  # fmt: skip
+            spec))  # fmt: skip
     for key, plain in _REFERENCES:
         cases.append(RobustnessCase("reference", plain, plain, {"reference": key}))
     return cases

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -61,6 +62,7 @@ from fishlab.identification.observer import CameraModel, PoseObserver
 from fishlab.metrics import (
     EXTRA_METRIC_KEYS,
     METRIC_KEYS,
+    MetricWindowWarning,
     control_effort,
     error_score,
     fins_at_bound_fraction,
@@ -294,14 +296,18 @@ class Trial:
                               self.beat_commands[:, 1], self.duration)  # fmt: skip
 
     def steady_state_orientation_error_deg(self) -> float:
-        """Mean orientation error over the last ``steady_state_window`` s, in deg."""
+        """Mean orientation error over the last ``steady_state_window`` s, in deg; NaN with a
+        :class:`fishlab.metrics.MetricWindowWarning` for a trial shorter than the window."""
         return math.degrees(steady_state_mean(self.t, self.orientation_error(), self.steady_state_window))
 
     def orientation_error_after_deg(self, t_from: float) -> float:
         """Mean orientation error over the frames with ``t >= t_from`` (s), in deg; NaN when the
         trial is not longer than ``t_from`` (the paper's heading changes "particularly at
-        t >= 150": :data:`fishlab.metrics.HEADING_STEP_TIME`)."""
+        t >= 150": :data:`fishlab.metrics.HEADING_STEP_TIME`), with a
+        :class:`fishlab.metrics.MetricWindowWarning` naming the window."""
         if not self.duration > t_from:
+            warnings.warn(f"the window t >= {t_from:g} s starts after the {self.duration:g} s trial: the "
+                          "orientation error over it is NaN", MetricWindowWarning, stacklevel=2)  # fmt: skip
             return float("nan")
         return math.degrees(float(np.mean(self.orientation_error()[self.t >= t_from])))
 
@@ -670,7 +676,7 @@ def run_trial(
         measurement=measurement, initial_state=x0, t=frame_t, state=state, measured=measured,
         estimate=estimate, control_t=control_t, commands=commands, solve_times=solve_times,
         beat_start=beats[:, 0], beat_period=beats[:, 1], beat_commands=beats[:, 2:5],
-        wall_time=time.perf_counter() - wall, steady_state_window=min(cfg.steady_state_window, duration),
+        wall_time=time.perf_counter() - wall, steady_state_window=cfg.steady_state_window,
         info={"loop": loop, "beat_phase": beat_phase, "command_latency": loop.latency_s,
               "control_period": t_s, "frame_rate": camera.frame_rate, "plant_robot": plant_robot,
               "robot": robot, "plant_model": plant_model, "scaling_kind": kind,

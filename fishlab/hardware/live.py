@@ -55,6 +55,7 @@ import numpy as np
 
 from fishlab.config import Bound, ParameterError, check_bounds, schema_keys, sessions_root
 from fishlab.params import RobotParams, data_path, load_toml_table
+from fishlab.scaling import choose_robot
 
 __all__ = ["LiveConfig", "Session", "SessionResult", "hardware_requested", "live_scores", "stopping_distance"]
 
@@ -215,6 +216,29 @@ class SessionResult:
         if self.true_state:
             out["true_state"] = np.asarray(self.true_state, float).reshape(-1, 6)
         return out
+
+    def frames_summary(self, frame_rate: float | None = None) -> str:
+        """What the session processed, in words: ``"240 frames of 241 at 30 Hz over 8.0 s (1
+        dropped), 8 commands sent"``. Frames count as dropped when the loop processed fewer than
+        the camera's rate gives over the session's time (``frame_rate`` in Hz, default
+        :meth:`LiveConfig.default`'s): the computer did not keep up in real time (``skipped_frames``)
+        or the camera delivered none (``camera_faults``)."""
+        rate = LiveConfig.default().frame_rate if frame_rate is None else float(frame_rate)
+        got, sent = len(self.t), f"{self.sent} commands sent"
+        if not got:
+            return f"no frames, {sent}"
+        span = float(self.t[-1])
+        expected = math.floor(span * rate + 1e-6) + 1
+        text = f"{got} frames of {expected} at {rate:g} Hz over {span:.1f} s"
+        dropped = expected - got
+        if dropped > 0:
+            why = []
+            if self.skipped_frames:
+                why.append(f"{self.skipped_frames} skipped because the loop ran late (a loaded computer)")
+            if self.camera_faults:
+                why.append(f"{len(self.camera_faults)} camera outage(s)")
+            text += f" ({dropped} dropped{': ' + '; '.join(why) if why else ''})"
+        return f"{text}, {sent}"
 
     def position_error(self) -> np.ndarray:
         """Distance in m between the estimated position and the reference at every frame."""
@@ -555,8 +579,12 @@ class Session:
         the emulator, a factory ``camera(emulator) -> Camera`` (e.g. to hide the markers for a
         while). Default: the emulator's rendered camera, or camera 0 with hardware.
     robot : RobotParams, optional
+        Default the chosen robot (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_ROBOT``, else
+        Table I).
     scaling : Scaling or None or "default"
-        For the backstepping controller; "default" is the identified scaling.
+        For the backstepping controller; "default" is the chosen robot's identified scaling
+        (``FISHLAB_SCALING``, else ``data/scaling.toml``; refused when it was identified for
+        another robot file, :meth:`fishlab.scaling.RobotChoice.scaling`).
     clock : Clock, optional
         Default: with the emulator a :class:`~fishlab.hardware.emulator.SimClock` when ``realtime`` is False
         (the session advances it frame by frame: deterministic, as fast as the computer allows),
@@ -601,7 +629,7 @@ class Session:
 
         _check_arguments(port, camera, robot, clock, realtime, initial_state, config, view,
                          emulator_options, speed)  # fmt: skip
-        self.robot = robot if robot is not None else RobotParams.paper()
+        self.robot = robot if robot is not None else choose_robot().robot
         self.config = config if config is not None else LiveConfig.default()
         self.reference = reference if reference is not None else paper_reference()
         self.view = view
@@ -634,9 +662,7 @@ class Session:
 
         if controller == "backstepping":
             if isinstance(scaling, str) and scaling == "default":
-                from fishlab.scaling import controller_scaling
-
-                scaling = controller_scaling()
+                scaling = choose_robot().scaling()
             return Backstepping(self.robot, scaling=scaling, sample_time=self.config.sample_time)
         if controller == "pid":
             return PID(self.robot, sample_time=self.config.sample_time)

@@ -58,7 +58,13 @@ class ForeignScalingError(ParameterError):
 
 def file_sha256(path) -> str:
     """SHA-256 (hex) of a file's bytes."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    path = Path(path)
+    return _sha256(path.resolve(), _stamp(path))
+
+
+@functools.lru_cache(maxsize=64)
+def _sha256(path: Path, stamp: tuple) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @functools.lru_cache(maxsize=64)
@@ -139,6 +145,8 @@ class RobotChoice:
         Use a scaling identified for another robot (the explicit override).
     robot_sha256 : str
         SHA-256 of the robot file's bytes.
+    is_table_i : bool
+        Whether the robot file is Table I's (``data/robot.toml``, by content).
     """
 
     robot: RobotParams = field(repr=False)
@@ -146,11 +154,7 @@ class RobotChoice:
     scaling_file: Path | None
     allow_foreign: bool = False
     robot_sha256: str = field(default="", repr=False)
-
-    @property
-    def is_table_i(self) -> bool:
-        """Whether the robot file is Table I's (``data/robot.toml``, by content)."""
-        return self.robot_sha256 == file_sha256(data_path("robot.toml"))
+    is_table_i: bool = False
 
     @property
     def is_default(self) -> bool:
@@ -205,6 +209,9 @@ class RobotChoice:
         return env
 
 
+_MEMO: dict = {}
+
+
 def choose_robot(robot=None, scaling=None, allow_foreign: bool | None = None) -> RobotChoice:
     """The robot and scaling to run: the arguments, else the environment, else Table I.
 
@@ -227,6 +234,29 @@ def choose_robot(robot=None, scaling=None, allow_foreign: bool | None = None) ->
         file that is not valid (its own message names the key and bound). A scaling for another
         robot is refused only where it is used (:meth:`RobotChoice.scaling`).
     """
+    key = (None if robot is None else os.fspath(robot), None if scaling is None else os.fspath(scaling),
+           allow_foreign, os.environ.get(ROBOT_ENV), os.environ.get(SCALING_ENV), os.environ.get(FOREIGN_ENV),
+           os.getcwd())  # fmt: skip
+    memo = _MEMO.get(key)
+    if memo is not None and all(_stamp_or_none(p) == stamp for p, stamp in memo[1]):
+        return memo[0]
+    choice = _choose(robot, scaling, allow_foreign)
+    files = [choice.robot_file, data_path("robot.toml")]
+    if choice.scaling_file is not None:
+        files.append(choice.scaling_file)
+    _MEMO[key] = (choice, [(p, _stamp_or_none(p)) for p in files])
+    return choice
+
+
+def _stamp_or_none(path: Path):
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_mtime_ns, st.st_size)
+
+
+def _choose(robot, scaling, allow_foreign) -> RobotChoice:
     robot_from = "robot"
     if robot is None and os.environ.get(ROBOT_ENV):
         robot, robot_from = os.environ[ROBOT_ENV], ROBOT_ENV
@@ -247,7 +277,9 @@ def choose_robot(robot=None, scaling=None, allow_foreign: bool | None = None) ->
         if not scaling_file.is_file():
             raise ParameterError(f"{scaling_from}={scaling}: no such scaling file (or 'unit' for K = 1)")
         scaling_file = scaling_file.resolve()
-        load_scaling(scaling_file)  # a valid file: the loader names the key
+        _fitted(scaling_file, _stamp(scaling_file))  # a valid file: the loader names the key
     if allow_foreign is None:
         allow_foreign = os.environ.get(FOREIGN_ENV, "0") in _TRUE
-    return RobotChoice(robot_params, path, scaling_file, bool(allow_foreign), file_sha256(path))
+    sha = file_sha256(path)
+    return RobotChoice(robot_params, path, scaling_file, bool(allow_foreign), sha,
+                       sha == file_sha256(data_path("robot.toml")))

@@ -1,4 +1,5 @@
-"""``python -m fishlab.scaling``: identify the scaling functions against the plant, write or check a file."""
+"""``fishlab scaling`` (also ``python -m fishlab.scaling``): identify the scaling functions against
+the plant, write or check a file."""
 
 from __future__ import annotations
 
@@ -19,7 +20,13 @@ from fishlab.scaling.store import (
     write_scaling,
 )
 
-__all__ = ["main"]
+__all__ = ["DESCRIPTION", "add_arguments", "run", "main"]
+
+#: What the command does (``fishlab scaling --help``).
+DESCRIPTION = ("Identify the scaling functions K_fx, K_fy, K_m of the averaged model (10) against the "
+               "plant and write them into a scaling file (--write), or compare a fresh identification "
+               "with a file (--check). Your own robot: --write --robot my_robot.toml --out my_scaling.toml "
+               "(768 plant runs; progress on stderr).")  # fmt: skip
 
 
 def main(argv=None) -> int:
@@ -31,9 +38,15 @@ def main(argv=None) -> int:
     Table I's identification elsewhere. ``--out`` never points into the data folder, so the
     shipped files change only with ``--write`` and neither option. ``--quick`` uses the coarse
     grids (for tests; only with ``--out``). ``--check`` compares a fresh identification with the
-    file (``--out`` or the shipped one).
+    file (``--out`` or the shipped one). The same command as ``fishlab scaling``.
     """
-    parser = argparse.ArgumentParser(prog="python -m fishlab.scaling", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m fishlab.scaling", description=DESCRIPTION)
+    add_arguments(parser)
+    return run(parser.parse_args(argv), parser)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``fishlab scaling`` / ``python -m fishlab.scaling``."""
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--write", action="store_true", help="identify and write the file")
     group.add_argument("--check", action="store_true", help="compare a fresh identification with the file")
@@ -44,7 +57,10 @@ def main(argv=None) -> int:
     parser.add_argument("--robot", type=Path, default=None, help="your robot's file (as data/robot.toml)")
     parser.add_argument("--out", type=Path, default=None, help="file to write or check (outside data/)")
     parser.add_argument("--quick", action="store_true", help="coarse grids (72 + 36 runs; only with --out)")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Carry out parsed options (errors through ``parser.error``, exit code 2)."""
     if args.robot is not None and args.out is None:
         parser.error("--robot needs --out: the shipped data/scaling*.toml come from data/robot.toml only")
     if args.quick and args.out is None:
@@ -56,7 +72,7 @@ def main(argv=None) -> int:
     except ParameterError as err:
         parser.error(str(err))
     if args.write:
-        command = "python -m fishlab.scaling --write"
+        command = f"{parser.prog} --write"
         if args.variant is not None:
             command += f" --variant {args.variant}"
         if args.robot is not None:
@@ -66,11 +82,14 @@ def main(argv=None) -> int:
         if args.quick:
             command += " --quick"
         text = write_scaling(args.out, base, variant=args.variant, quick=args.quick,
-                             command=None if args.out is None else command)  # fmt: skip
+                             command=None if args.out is None else command, progress=True)  # fmt: skip
         print(text)
+        if args.out is not None:
+            print(f"wrote {args.out} (identified for {base.source}; use it with --scaling {args.out} or "
+                  f"FISHLAB_SCALING={args.out})")  # fmt: skip
         return 0
     robot = base if args.variant is None else variant_robot(args.variant, base)
-    fit, _ = identify_scaling(robot, default_grid(robot, coarse=args.quick))
+    fit, _ = identify_scaling(robot, default_grid(robot, coarse=args.quick), progress=True)
     committed = load_scaling(variant_scaling_file(args.variant) if args.out is None else args.out)
     fresh = np.array(fit.coefficients)
     stored = np.array(committed.coefficients)

@@ -429,15 +429,27 @@ class IdentifiedScaling:
 
 # --- identification end to end --------------------------------------------------------------------
 def identify_scaling(
-    robot: RobotParams, grid: ScalingGrid | None = None, tol: float = 1e-7, floor_fraction: float = 0.1
+    robot: RobotParams, grid: ScalingGrid | None = None, tol: float = 1e-7, floor_fraction: float = 0.1,
+    progress: bool = False,
 ) -> tuple[ScalingFit, list[ScalingRun]]:
     """Steady states of the plant over ``grid`` (default :func:`default_grid`) and the fit.
 
-    Returns the fit and the runs (deterministic: same inputs, same numbers).
+    Returns the fit and the runs (deterministic: same inputs, same numbers). ``progress``: a
+    progress bar over the plant runs on stderr.
     """
     grid = default_grid(robot) if grid is None else grid
-    runs = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in grid.pairs(robot)]
+    runs = [ScalingRun(p, plant_steady_state(robot, p, tol))
+            for p in _progress(grid.pairs(robot), progress, "scaling: plant runs (fit grid)")]  # fmt: skip
     return fit_scaling(runs, robot, floor_fraction), runs
+
+
+def _progress(items, show: bool, what: str):
+    """``items``, with a tqdm bar on stderr when ``show``."""
+    if not show:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(list(items), desc=what, unit="run")
 
 
 def point_values(runs: Sequence[ScalingRun], robot: RobotParams) -> dict[str, np.ndarray]:

@@ -16,6 +16,7 @@ from fishlab.scaling.fit import (
     IdentifiedScaling,
     ScalingFit,
     ScalingRun,
+    _progress,
     evaluate_fit,
     identify_scaling,
 )
@@ -310,7 +311,8 @@ def is_shipped_data(path: Path) -> bool:
 
 
 def write_scaling(path=None, robot: RobotParams | None = None, variant: str | None = None,
-                  quick: bool = False, command: str | None = None) -> str:  # fmt: skip
+                  quick: bool = False, command: str | None = None,
+                  progress: bool = False) -> str:  # fmt: skip
     """Identify the scaling from scratch and write the file; returns its text.
 
     Parameters
@@ -328,6 +330,8 @@ def write_scaling(path=None, robot: RobotParams | None = None, variant: str | No
         36 runs) instead of the full ones (480 and 288).
     command : str or None
         The command line recorded in the file (see :func:`scaling_toml`).
+    progress : bool
+        Progress bars over the plant runs on stderr.
 
     Raises
     ------
@@ -346,10 +350,11 @@ def write_scaling(path=None, robot: RobotParams | None = None, variant: str | No
         raise ValueError(f"write_scaling: {path} lies in the shipped data folder {DATA_DIR}; write elsewhere")
     grid = default_grid(robot, coarse=quick)
     tol = 1e-7
-    fit, runs = identify_scaling(robot, grid, tol)
+    fit, runs = identify_scaling(robot, grid, tol, progress=progress)
     scaling = fit.scaling(robot)
     held_pairs = heldout_grid(robot, coarse=quick).pairs(robot)
-    held = [ScalingRun(p, plant_steady_state(robot, p, tol)) for p in held_pairs]
+    held = [ScalingRun(p, plant_steady_state(robot, p, tol))
+            for p in _progress(held_pairs, progress, "scaling: plant runs (held out)")]  # fmt: skip
     train, heldout = evaluate_fit(runs, robot, scaling), evaluate_fit(held, robot, scaling)
     text = scaling_toml(fit, robot, grid, tol, train, heldout, variant=variant, command=command)
     Path(path).write_text(text)

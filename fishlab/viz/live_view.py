@@ -87,14 +87,16 @@ class LiveView:
 class StatusLine:
     """One terminal line rewritten in place after every control step (``fishlab live``).
 
-    Shows the session time, the estimated pose, the fin command in force, the frame count and,
-    with a link, its statistics (commands sent, write errors). ``stream`` is ``sys.stderr`` by
-    default; on a stream that is not a terminal every update is a new line.
+    Shows the session time (with ``duration``, s: how far along, in %), the estimated pose, the
+    fin command in force, the frame count and, with a link, its statistics (commands sent, write
+    errors). ``stream`` is ``sys.stderr`` by default; on a stream that is not a terminal every
+    update is a new line.
     """
 
-    def __init__(self, reference, tank_size, stream=None, link_stats=None):
+    def __init__(self, reference, tank_size, stream=None, link_stats=None, duration: float | None = None):
         self.stream = sys.stderr if stream is None else stream
         self.link_stats = link_stats  # callable -> dict, optional
+        self.duration = duration  # s: shown as progress, "t 12.0/402 s (3 %)"
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self.width = 0
         self.lines = 0
@@ -106,7 +108,10 @@ class StatusLine:
         t = result.t[-1]
         X, Y, psi = (float(v) for v in result.estimate[-1][:3])
         gR, gL, zeta, _solve_time = result.commands[-1]
-        parts = [f"t {t:6.1f} s", f"X {X:6.3f} m  Y {Y:6.3f} m  psi {math.degrees(psi):7.1f} deg",
+        clock = f"t {t:6.1f} s"
+        if self.duration:
+            clock = f"t {t:6.1f}/{self.duration:g} s ({100 * min(t / self.duration, 1.0):3.0f} %)"
+        parts = [clock, f"X {X:6.3f} m  Y {Y:6.3f} m  psi {math.degrees(psi):7.1f} deg",
                  f"fins {math.degrees(gR):4.1f}/{math.degrees(gL):4.1f} deg zeta {zeta:.2f}",
                  f"frames {len(result.t)}", f"sent {result.sent}"]  # fmt: skip
         err = result.position_error()
