@@ -102,8 +102,11 @@ def test_help_shows_defaults_and_plain_text(capsys):
     out = capsys.readouterr().out
     assert "``" not in out and ":mod:" not in out and "fishlab: trajectory tracking" in out
     help_text = build_parser()._subparsers._group_actions[0].choices["live"].format_help()
-    assert "(default: 60.0)" in help_text and "(default: paper)" in help_text
+    assert "default 60" in help_text and "(default: paper)" in help_text
     assert "(default: None)" not in help_text
+    # every subcommand is listed, the identification and the scaling among them
+    for name in ("reproduce", "trial", "simulate", "sweep", "live", "identify", "scaling"):
+        assert f"    {name}" in out, name
 
 
 def test_version(capsys):
@@ -128,6 +131,16 @@ def test_trial_prints_the_metrics_with_units_and_saves(capsys, tmp_path):
         assert key in out
     effort_line = next(line for line in out.splitlines() if line.startswith("effort"))
     assert " rad s " in effort_line
+    # every metric printed has a unit and a description (none blank)
+    from fishlab.metrics import EXTRA_METRIC_KEYS, METRIC_KEYS
+
+    for key in METRIC_KEYS + EXTRA_METRIC_KEYS:
+        line = next(line for line in out.splitlines() if line.split() and line.split()[0] == key)
+        assert len(line.split()) >= 4, line
+    # the 10 s trial is shorter than the 40 s steady-state window: NaN, and the window is named
+    steady = next(line for line in out.splitlines() if line.startswith("steady_state_orientation_error_deg"))
+    assert "nan" in steady and "note: the steady-state window (40 s" in out
+    assert "robot data/robot.toml" in out and "Table I" in out
     with path.open() as f:
         rows = list(csv.reader(f))
     assert rows[0][:4] == ["t_s", "X_m", "Y_m", "psi_rad"] and len(rows) > 100
