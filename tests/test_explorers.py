@@ -88,7 +88,10 @@ def test_pid_and_trial_and_yaw_explorers_run(all_explorers):
     plt.close(fig)
     trial = all_explorers["trial"]
     fig, data = trial.static(reference="circle", scaling="unit", gamma0_deg=60.0, duration=20.0)
-    assert set(data) == {"backstepping", "pid"} and all(math.isfinite(v) for v in data["pid"].values())
+    assert set(data) == {"backstepping", "pid"}
+    # finite, but for the steady state: 20 s is shorter than its 40 s window
+    steady = "steady_state_orientation_error_deg"
+    assert all(math.isfinite(v) == (k != steady) for k, v in data["pid"].items())
     plt.close(fig)
     fig, data = all_explorers["yaw"].static(J3_factor=10.0)
     assert abs(data["mean_scaled"]) > 5 * abs(data["mean_table_i"])  # inertia filters the wag

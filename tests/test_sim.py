@@ -191,7 +191,7 @@ def test_trial_metrics_and_experiment_summary():
         means = exp.means()[name]
         assert tuple(means) == METRIC_KEYS + EXTRA_METRIC_KEYS
         for key in means:
-            assert means[key] == pytest.approx(np.mean([mi[key] for mi in m]))
+            assert means[key] == pytest.approx(np.mean([mi[key] for mi in m]), nan_ok=True)
         # trial i of every controller starts from the same initial condition
     np.testing.assert_array_equal(exp.trials["slow"][1].initial_state, exp.trials["fast"][1].initial_state)
     assert summary["fast"]["effort"] == pytest.approx(4 * summary["slow"]["effort"])
@@ -230,6 +230,8 @@ def test_bad_arguments_raise(kwargs, match):
 def test_real_controllers_run_within_bounds(name):
     tr = run_trial(name, duration=15.0, seed=1)
     m = tr.metrics()
+    steady = m.pop("steady_state_orientation_error_deg")
+    assert math.isnan(steady)  # 15 s: shorter than the 40 s steady-state window
     assert all(math.isfinite(v) for v in m.values())
     assert np.all(tr.commands[:, :2] >= 0)
     assert np.all(tr.commands[:, :2] <= math.radians(40) + 1e-9)

@@ -115,7 +115,7 @@ def test_rows_equal_direct_run_trial_calls_bitwise():
         metrics = trial.metrics()
         for key, value in metrics.items():
             if key not in TIMING_KEYS:
-                assert row[key] == value, key  # bit for bit
+                assert row[key] == value or (math.isnan(row[key]) and math.isnan(value)), key  # bit for bit
         assert {k: row[k] for k in spec.to_dict()} == spec.to_dict()
         assert set(metrics) <= set(row) and {"fins_at_bound_fraction", "wall_contact_s"} <= set(row)
     assert rows[2]["gains"] == {"KP2": 2.0} and rows[0]["robot"] == {}

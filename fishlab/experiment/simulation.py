@@ -580,7 +580,8 @@ def run_trial(
     beat_phase = 0.0 if loop.sampling == "beat_start" else 0.5 * T_p
     if isinstance(controller, str):
         name = controller
-        kind = scaling_kind(scaling) if name == "backstepping" else "none"  # PID uses no model
+        kind = scaling_kind(scaling)  # a bad argument is refused for either controller
+        kind = kind if name == "backstepping" else "none"  # PID uses no model: nothing to resolve
         scaling_obj, scaling_name = resolve_scaling(scaling) if kind != "none" else (None, "none (PID)")
         ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s)
     else:

@@ -183,6 +183,22 @@ class RobotChoice:
             return default_scaling()
         return _fitted(self.scaling_file, _stamp(self.scaling_file))
 
+    def variant_scaling_file(self, variant: str) -> Path:
+        """The identified scaling file of a robot variant (:data:`fishlab.scaling.VARIANTS`) of
+        this robot: the shipped ``data/scaling_<variant>.toml``, identified for Table I's variant.
+        For another robot it is refused (:class:`ForeignScalingError`) unless the override is
+        given: the notebooks' variant studies are Table I's."""
+        from fishlab.scaling.store import variant_scaling_file
+
+        path = variant_scaling_file(variant)
+        if not (self.is_table_i or self.allow_foreign):
+            raise ForeignScalingError(
+                f"{path}: identified for the {variant!r} variant of Table I's robot (data/robot.toml), not "
+                f"of {self.robot_file}: the variant study is Table I's; use this scaling for your robot's "
+                f"variant anyway with {FOREIGN_ENV}=1"
+            )
+        return path
+
     def scaling_name(self) -> str:
         """``"unit"`` or the scaling file's path (a :class:`fishlab.sweep.TrialSpec` ``scaling``)."""
         return "unit" if self.scaling_file is None else str(self.scaling_file)
