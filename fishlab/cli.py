@@ -12,7 +12,6 @@ import argparse
 import math
 import os
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -602,16 +601,21 @@ def _add_sweep_parser(sub) -> None:
 
 
 def _identify(args) -> int:
+    """``fishlab identify ...``: :mod:`fishlab.identification.cli` (imported only when used)."""
     from fishlab.identification import cli
 
-    return cli.run(args, args.subparser, args.argv)
+    parser = cli.build_parser(prog="fishlab identify")
+    return cli.run(parser.parse_args(args.rest), parser, args.rest)
 
 
 def _scaling_command(args) -> int:
+    """``fishlab scaling ...``: :mod:`fishlab.scaling.cli` (imported only when used)."""
     from fishlab.scaling import cli
 
-    _compile_notice()
-    return cli.run(args, args.subparser)
+    parser = cli.build_parser(prog="fishlab scaling")
+    parsed = parser.parse_args(args.rest)
+    _compile_notice(KERNELS[:1])
+    return cli.run(parsed, parser)
 
 
 #: The entry kernels a closed-loop run compiles (module, dispatcher): the plant, the allocation, the
@@ -729,20 +733,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-root", default=None, help="folder of session logs (default: data/sessions)")
     p.set_defaults(func=_live)
 
-    from fishlab.identification import cli as identification_cli
-    from fishlab.scaling import cli as scaling_cli
-
-    p = sub.add_parser("identify", help="identify C_D, C_L, C_M, lambda from a session log into a robot file",
-                       description=textwrap.fill(identification_cli.DESCRIPTION, 100),
-                       formatter_class=_Formatter)  # fmt: skip
-    identification_cli.add_arguments(p)
-    p.set_defaults(func=_identify, subparser=p)
-
-    p = sub.add_parser("scaling", help="identify the scaling functions K_fx, K_fy, K_m into a scaling file",
-                       description=textwrap.fill(scaling_cli.DESCRIPTION, 100),
-                       formatter_class=_Formatter)  # fmt: skip
-    scaling_cli.add_arguments(p)
-    p.set_defaults(func=_scaling_command, subparser=p)
+    # their options live with their code (fishlab/identification/cli.py, fishlab/scaling/cli.py), parsed
+    # there: importing those modules here would slow every other command by seconds
+    p = sub.add_parser("identify", help="identify C_D, C_L, C_M, lambda from a session log into a robot file "
+                       "(fishlab identify --help)", add_help=False)  # fmt: skip
+    p.set_defaults(func=_identify, delegated=True)
+    p = sub.add_parser("scaling", help="identify the scaling functions K_fx, K_fy, K_m into a scaling file "
+                       "(fishlab scaling --help)", add_help=False)  # fmt: skip
+    p.set_defaults(func=_scaling_command, delegated=True)
     return parser
 
 
@@ -751,8 +749,12 @@ def main(argv: list[str] | None = None) -> int:
     from fishlab.config import ParameterError
 
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
-    args.argv = argv[1:]  # the command's own arguments (recorded by `fishlab identify --out`)
+    parser = build_parser()
+    args, rest = parser.parse_known_args(argv)
+    if getattr(args, "delegated", False):
+        args.rest = argv[argv.index(args.command) + 1:]  # parsed by the command's own parser
+    elif rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
         code = args.func(args)
         sys.stdout.flush()

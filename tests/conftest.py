@@ -1,7 +1,5 @@
 """Shared fixtures."""
 
-import warnings
-
 import pytest
 
 from fishlab.metrics import MetricWindowWarning
@@ -14,12 +12,13 @@ def robot() -> RobotParams:
     return RobotParams.paper()
 
 
-@pytest.fixture(autouse=True)
-def _short_trials_have_no_steady_state():
+def pytest_collection_modifyitems(items):
     """The unit tests run short trials for speed (seconds, not the paper's 240 s): their
     steady-state and late-window metrics are NaN with a MetricWindowWarning each time, which
-    would fail every such test under ``-W error``. It is ignored here; tests/test_sim.py checks
-    that it is given (``pytest.warns`` records it regardless)."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", category=MetricWindowWarning)
-        yield
+    would fail every such test (and every trial of a fixture) under ``-W error``. A mark on each
+    test ignores it, fixtures included (marks take precedence over ``-W``); tests/test_choice.py
+    checks that it is given (``pytest.warns`` records it regardless)."""
+    name = f"{MetricWindowWarning.__module__}.{MetricWindowWarning.__name__}"
+    mark = pytest.mark.filterwarnings(f"ignore::{name}")
+    for item in items:
+        item.add_marker(mark)

@@ -32,9 +32,9 @@ DESCRIPTION = ("Identify C_D, C_L, C_M and lambda (section IV-A) from a session 
                "new robot file.")  # fmt: skip
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``python -m fishlab.identification``."""
-    parser = argparse.ArgumentParser(prog="python -m fishlab.identification", description=DESCRIPTION)
+def build_parser(prog: str = "python -m fishlab.identification") -> argparse.ArgumentParser:
+    """The argument parser of ``python -m fishlab.identification`` (``fishlab identify``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
     add_arguments(parser)
     return parser
 

@@ -20,7 +20,7 @@ from fishlab.scaling.store import (
     write_scaling,
 )
 
-__all__ = ["DESCRIPTION", "add_arguments", "run", "main"]
+__all__ = ["DESCRIPTION", "add_arguments", "build_parser", "run", "main"]
 
 #: What the command does (``fishlab scaling --help``).
 DESCRIPTION = ("Identify the scaling functions K_fx, K_fy, K_m of the averaged model (10) against the "
@@ -40,9 +40,15 @@ def main(argv=None) -> int:
     grids (for tests; only with ``--out``). ``--check`` compares a fresh identification with the
     file (``--out`` or the shipped one). The same command as ``fishlab scaling``.
     """
-    parser = argparse.ArgumentParser(prog="python -m fishlab.scaling", description=DESCRIPTION)
-    add_arguments(parser)
+    parser = build_parser()
     return run(parser.parse_args(argv), parser)
+
+
+def build_parser(prog: str = "python -m fishlab.scaling") -> argparse.ArgumentParser:
+    """The argument parser of ``python -m fishlab.scaling`` (``fishlab scaling``)."""
+    parser = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
+    add_arguments(parser)
+    return parser
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
