@@ -7,6 +7,7 @@ import matplotlib
 import numpy as np
 import pytest
 
+from fishlab.config import ParameterError
 from fishlab.fins import averaged_fin_forces
 from fishlab.viz import explorers as ex
 
@@ -61,9 +62,25 @@ def test_fin_beat_static_matches_the_package(all_explorers, robot):
     assert np.allclose(data["exact"], averaged_fin_forces(beat, robot, "right", exact=True), rtol=1e-12)
     assert len(fig.axes) >= 3  # angle, reaction, averages side by side
     plt.close(fig)
-    fig, _ = all_explorers["fin_beat"].static(gamma0_deg=10.0, gammaA_deg=30.0)  # capped, not an error
-    assert "capped" in fig._suptitle.get_text()
-    plt.close(fig)
+    # a fin that would leave the servo range is refused, naming the bound
+    with pytest.raises(ParameterError, match=r"gamma_A = 30 deg at gamma_0 = 10 deg sweeps the fin over "
+                       r"\[-20, 40\] deg, outside the servo range .*\[0, 180\] deg.*gamma_A <= 10 deg"):
+        all_explorers["fin_beat"].static(gamma0_deg=10.0, gammaA_deg=30.0)
+    with pytest.raises(ParameterError, match="exceeds amplitude_max_deg = 40 deg"):
+        all_explorers["fin_beat"].static(gammaA_deg=41.0)
+
+
+def test_the_amplitude_slider_follows_the_bias(all_explorers):
+    """The widget never offers a fin outside the servo range: gamma_A's maximum is
+    min(gamma_A,max, gamma_0 - angle_min, angle_max - gamma_0)."""
+    box = all_explorers["fin_beat"].widget()
+    bias, amplitude = (next(c for c in box.children if getattr(c, "description", "").startswith(p))
+                       for p in ("\u03b3\u2080", "\u03b3_A"))  # gamma_0, gamma_A  # fmt: skip
+    assert amplitude.max == 40.0 and amplitude.value == 30.0
+    bias.value = 10.0
+    assert amplitude.max == 10.0 and amplitude.value == 10.0  # clamped with it
+    bias.value = 60.0
+    assert amplitude.max == 40.0
 
 
 def test_backstepping_explorer_segments_and_gains(all_explorers):

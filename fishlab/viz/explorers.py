@@ -16,7 +16,9 @@ all live in the package: the averaged-model closed loops of :mod:`fishlab.contro
 trials of :mod:`fishlab.experiment.simulation`, the within-beat yaw of :mod:`fishlab.experiment.yaw`.
 
 * :func:`fin_beat_explorer` (notebook 01): eq. (9) and the reduced reaction with (11)-(12) and
-  the exact averages, over ``gamma_0``, ``gamma_A``, ``zeta``;
+  the exact averages, over ``gamma_0``, ``gamma_A``, ``zeta``; the amplitude slider's maximum
+  follows the bias, so that the fin stays in the servo range (:attr:`Explorer.limits`), and a
+  setting outside it is refused;
 * :func:`backstepping_explorer` (notebook 04): the outer loop's gains and the reference segment,
   closed loop on the averaged model (10) with ``u = v``;
 * :func:`pid_explorer` (notebook 05): the six PID gains, closed loop on the averaged model along a
@@ -38,7 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fishlab.params import FinBeat, RobotParams
+from fishlab.params import FinBeat, ParameterError, RobotParams
 from fishlab.viz.style import COLORS, new_figure
 
 __all__ = [
@@ -120,6 +122,9 @@ class Explorer:
     controls: dict[str, Slider | Choice]
     title: str = ""
     last: dict = field(default_factory=dict)  # the data of the latest drawing
+    #: ``{control: bound(values) -> max}``: a slider whose upper bound follows the other controls
+    #: (e.g. the amplitude's, which keeps the fin in the servo range at the chosen bias)
+    limits: dict = field(default_factory=dict)
 
     def defaults(self) -> dict:
         """The controls' initial values, by argument name."""
@@ -139,6 +144,16 @@ class Explorer:
 
         controls = {name: c.widget() for name, c in self.controls.items()}
 
+        def follow(_change=None):
+            values = {name: c.value for name, c in controls.items()}
+            for name, bound in self.limits.items():
+                controls[name].max = float(bound(values))  # ipywidgets clamps the value to it
+
+        for name, c in controls.items():
+            if name not in self.limits:
+                c.observe(follow, names="value")
+        follow()
+
         def draw(**values):
             fig, data = self.figure(**values)
             self.last = data
@@ -147,7 +162,9 @@ class Explorer:
 
         out = w.interactive_output(draw, controls)
         header = [w.HTML(f"<b>{self.title}</b>")] if self.title else []
-        return w.VBox([*header, *controls.values(), out])
+        note = w.HTML("<i>Live copy of the figure above (which is the default setting, drawn and checked "
+                      "without widgets): move a control and this one redraws.</i>")  # fmt: skip
+        return w.VBox([*header, note, *controls.values(), out])
 
 
 # --- notebook 01: the fin beat and its averages ----------------------------------------------------
@@ -157,22 +174,38 @@ def fin_beat_explorer(robot: RobotParams) -> Explorer:
     range ``[1/3.5, 3.5]``)."""
     from fishlab.viz.drawings import plot_beat_and_forces
 
+    def amplitude_bound(gamma0_deg: float) -> float:
+        """deg: the largest amplitude at this bias that keeps the fin in the servo range."""
+        return min(math.degrees(robot.amplitude_max), gamma0_deg - math.degrees(robot.servo_min),
+                   math.degrees(robot.servo_max) - gamma0_deg)  # fmt: skip
+
     def figure(gamma0_deg=45.0, gammaA_deg=30.0, zeta=2.0):
-        g0 = math.radians(gamma0_deg)
-        gA = min(math.radians(gammaA_deg), g0)  # eq. (9) with gamma_0 - gamma_A >= 0 (servo range)
-        beat = FinBeat(g0, gA, robot.period, zeta)
+        bound = amplitude_bound(gamma0_deg)
+        if gammaA_deg > bound + 1e-9:
+            lo_deg, hi_deg = math.degrees(robot.servo_min), math.degrees(robot.servo_max)
+            if gammaA_deg > math.degrees(robot.amplitude_max) + 1e-9:
+                why = f"exceeds amplitude_max_deg = {math.degrees(robot.amplitude_max):g} deg"
+            else:
+                why = (f"sweeps the fin over [{gamma0_deg - gammaA_deg:g}, {gamma0_deg + gammaA_deg:g}] "
+                       f"deg, outside the servo range [angle_min_deg, angle_max_deg] = [{lo_deg:g}, "
+                       f"{hi_deg:g}] deg")
+            raise ParameterError(f"fin beat explorer: gamma_A = {gammaA_deg:g} deg at gamma_0 = "
+                                 f"{gamma0_deg:g} deg {why} ({robot.source}); at this bias gamma_A <= "
+                                 f"{bound:g} deg")
+        beat = FinBeat(math.radians(gamma0_deg), math.radians(gammaA_deg), robot.period, zeta)
         fig, axes = new_figure("double", 1, 3)
         data = plot_beat_and_forces(beat, robot, axes, return_averages=True)
-        if gA < math.radians(gammaA_deg) - 1e-12:
-            fig.suptitle(f"γ_A capped at γ₀ = {gamma0_deg:g}° (γ₀ - γ_A ≥ 0)", fontsize=8)
         return fig, data
 
+    lo = max(1.0, math.degrees(robot.servo_min) + 1.0)
     return Explorer(figure, {
-        "gamma0_deg": Slider("γ₀ fin bias (deg)", 45.0, 5.0, 90.0, 1.0),
-        "gammaA_deg": Slider("γ_A amplitude (deg)", 30.0, 1.0, math.degrees(robot.amplitude_max), 1.0),
+        "gamma0_deg": Slider("γ₀ fin bias (deg)", 45.0, lo, 90.0, 1.0),
+        "gammaA_deg": Slider("γ_A amplitude (deg; at most what keeps the fin in the servo range)", 30.0, 0.0,
+                             math.degrees(robot.amplitude_max), 1.0),
         "zeta": Slider("ζ power/recovery ratio (-), log scale", 2.0, robot.zeta_min, robot.zeta_max,
                        log=True),
-    }, "Fin beat (9) and averaged reaction (11)-(12)")  # fmt: skip
+    }, "Fin beat (9) and averaged reaction (11)-(12)",
+        limits={"gammaA_deg": lambda v: amplitude_bound(v["gamma0_deg"])})  # fmt: skip
 
 
 # --- notebook 04: backstepping gains on the averaged model ------------------------------------------
