@@ -184,3 +184,14 @@ def test_live_scores(baseline):
     scores = live_scores(result)
     assert 0 <= scores["position_mean"] <= scores["position_max"] < 0.2
     assert 0 <= scores["heading_mean"] < 180
+
+
+def test_the_frames_summary_says_when_frames_were_dropped():
+    from fishlab.hardware.live import SessionResult
+
+    full = SessionResult(t=[k / 30 for k in range(241)], sent=8)
+    assert full.frames_summary(30.0) == "241 frames of 241 at 30 Hz over 8.0 s, 8 commands sent"
+    late = SessionResult(t=[k * 8.0 / 64 for k in range(65)], sent=2, skipped_frames=170)
+    text = late.frames_summary(30.0)
+    assert text.startswith("65 frames of 241 at 30 Hz over 8.0 s (176 dropped: 170 skipped because the loop")
+    assert SessionResult().frames_summary(30.0) == "no frames, 0 commands sent"

@@ -234,7 +234,7 @@ class SessionResult:
         if dropped > 0:
             why = []
             if self.skipped_frames:
-                why.append(f"{self.skipped_frames} skipped because the loop ran late (a loaded computer)")
+                why.append(f"{self.skipped_frames} skipped because the loop ran late, on a loaded computer")
             if self.camera_faults:
                 why.append(f"{len(self.camera_faults)} camera outage(s)")
             text += f" ({dropped} dropped{': ' + '; '.join(why) if why else ''})"
