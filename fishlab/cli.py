@@ -159,7 +159,7 @@ def _check_beat_flags(robot, amp_flags, zeta: float) -> None:
 
 # --- subcommands -------------------------------------------------------------------------------
 def _reproduce(args) -> int:
-    from fishlab.reproduce import reproduce
+    from fishlab.reproduce import FailedCellsError, reproduce
 
     if args.stall_timeout is not None:
         _bounded("--stall-timeout", args.stall_timeout, 0.0, 86400.0, "s", lo_open=True)
@@ -172,7 +172,12 @@ def _reproduce(args) -> int:
     _say_choice(choice)
     start = time.perf_counter()
     try:
-        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout, fast=args.fast)
+        summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout, fast=args.fast,
+                            keep_going=args.keep_going)  # fmt: skip
+    except FailedCellsError as exc:  # --keep-going: every notebook ran; the summary lists the failures
+        print(exc.summary.read_text())
+        print(f"fishlab reproduce: {exc}", file=sys.stderr)
+        return 1
     except RuntimeError as exc:  # a failing or stalled notebook: the whole message (cell, traceback)
         print(f"fishlab reproduce: {exc}", file=sys.stderr)
         return 2
@@ -669,6 +674,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fast", action="store_true",
                    help="shortened horizons (FISHLAB_FAST=1, as the tests run the notebooks): minutes, "
                         "not the reproduction's numbers")  # fmt: skip
+    p.add_argument("--keep-going", action="store_true",
+                   help="a failing cell (on your own robot: a claim that does not hold for it) does not stop "
+                        "the run; summary.md lists the failed cells, exit status 1")  # fmt: skip
     p.add_argument("--only", nargs="*", default=None, help="run only notebooks whose names contain these")
     p.add_argument("--stall-timeout", type=float, default=None,
                    help="s without output and without kernel CPU use before a notebook counts as "

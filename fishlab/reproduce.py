@@ -27,8 +27,8 @@ from pathlib import Path
 from fishlab.config import CHECKOUT, results_root
 from fishlab.viz.tables import table1_markdown
 
-__all__ = ["NOTEBOOK_DIR", "STALL_TIMEOUT", "StallWatchdog", "notebooks", "reproduce", "write_summary",
-           "record_provenance", "PROVENANCE_FILE"]
+__all__ = ["NOTEBOOK_DIR", "STALL_TIMEOUT", "StallWatchdog", "FailedCellsError", "notebooks", "reproduce",
+           "write_summary", "record_provenance", "PROVENANCE_FILE"]
 
 #: The checkout's ``notebooks/`` (None for an installed wheel: the notebooks are not in it).
 NOTEBOOK_DIR: Path | None = CHECKOUT / "notebooks" if CHECKOUT is not None else None
@@ -69,14 +69,14 @@ def record_provenance(results: Path, notebook: str, choice, fast: bool) -> None:
     ran with ``choice`` (:class:`fishlab.scaling.RobotChoice`) just now."""
     table = _provenance(results)
     table[notebook] = {"robot": str(choice.robot_file), "robot_sha256": choice.robot_sha256,
-                       "scaling": choice.scaling_name(), "describe": choice.describe(), "fast": bool(fast),
-                       "finished": datetime.now(UTC).isoformat(timespec="seconds")}  # fmt: skip
+                       "scaling": choice.scaling_name(), "describe": choice.describe(relative=False),
+                       "fast": bool(fast), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     out = results / "tables" / PROVENANCE_FILE
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(table, indent=1, sort_keys=True) + "\n")
 
 
-def write_summary(results: Path, timings: dict[str, float], choice=None) -> Path:
+def write_summary(results: Path, timings: dict[str, float], choice=None, failures=()) -> Path:
     """Write ``results/summary.md``: the robot's parameters (Table I, or the chosen robot file,
     :func:`fishlab.scaling.choose_robot`) and ``results/tables/*.md``, each table headed by the
     robot and scaling the notebook that wrote it ran with (``provenance.json``; "unknown" for a
@@ -86,8 +86,9 @@ def write_summary(results: Path, timings: dict[str, float], choice=None) -> Path
     choice = choose_robot() if choice is None else choice
     robot = None if choice.is_table_i else choice.robot
     parts = ["# fishlab reproduction summary", "",
-             f"Run with {choice.describe()}. Each table below names the robot and scaling its notebook ran "
-             "with; notebook 08's variant tables and notebook 09's cells vary that robot as they say.", "",
+             f"Run with {choice.describe(relative=False)}. Each table below names the robot and scaling its "
+             "notebook ran with; notebook 08's variant tables and notebook 09's cells vary that robot as "
+             "they say.", "",
              table1_markdown(robot)]  # fmt: skip
     provenance = _provenance(results)
     for table in sorted((results / "tables").glob("*.md")):
@@ -102,6 +103,11 @@ def write_summary(results: Path, timings: dict[str, float], choice=None) -> Path
             line = "*Robot and scaling unknown: no run of fishlab reproduce recorded this table.*"
         head, _, rest = text.partition("\n")  # after the table's own heading
         parts.append(f"{head}\n\n{line}\n{rest}" if head.startswith("#") else f"{line}\n\n{text}")
+    if failures:
+        parts += ["## Cells that failed (the run went on: --keep-going)", "",
+                  "| notebook | cell | error |", "|---|---|---|"]  # fmt: skip
+        parts += [f"| {name} | {cell} | {error.replace('|', '/')} |" for name, cell, error in failures]
+        parts.append("")
     if timings:
         parts += ["## Notebook run times", "", "| notebook | seconds |", "|---|---|"]
         parts += [f"| {name} | {sec:.1f} |" for name, sec in timings.items()]
@@ -214,13 +220,15 @@ def _kernel_config(runtime: Path):
 
 
 def reproduce(results: Path | None = None, only: list[str] | None = None, timeout: int = 1800,
-              stall_timeout: float | None = None, fast: bool = False) -> Path:
+              stall_timeout: float | None = None, fast: bool = False, keep_going: bool = False) -> Path:
     """Execute the notebooks (all, or those whose names contain one of ``only``) into ``results``.
 
     The notebooks run with the chosen robot and scaling (:func:`fishlab.scaling.choose_robot`:
     ``FISHLAB_ROBOT``, ``FISHLAB_SCALING``, else Table I), handed to their kernels as absolute
     paths and recorded per notebook for ``summary.md``. ``fast``: ``FISHLAB_FAST=1`` in the
-    kernels (the tests' shortened horizons).
+    kernels (the tests' shortened horizons). ``keep_going``: a failing cell (on your robot, a
+    claim that does not hold for it) does not stop the run: every notebook runs to its end,
+    ``summary.md`` lists the failed cells, and :class:`FailedCellsError` is raised at the end.
 
     Shows one progress bar per notebook over its code cells (with the running cell and its
     elapsed time as a heartbeat). ``timeout`` (s) bounds each cell; ``stall_timeout`` (s, default
@@ -248,7 +256,7 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
     saved = {name: os.environ.get(name) for name in given}
     os.environ.update(given)
     try:
-        return _run_notebooks(results, only, timeout, stall, choice, fast)
+        return _run_notebooks(results, only, timeout, stall, choice, fast, keep_going)
     finally:
         for name, value in saved.items():
             if value is None:
@@ -257,7 +265,32 @@ def reproduce(results: Path | None = None, only: list[str] | None = None, timeou
                 os.environ[name] = value
 
 
-def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast: bool) -> Path:
+class FailedCellsError(RuntimeError):
+    """``reproduce(keep_going=True)``: cells failed (every notebook still ran to its end, and
+    ``summary.md`` was written, listing them). ``failures``: ``[(notebook, cell number, error
+    line)]``; ``summary``: the path of ``summary.md``."""
+
+    def __init__(self, summary: Path, failures: list[tuple[str, int, str]]):
+        self.summary, self.failures = summary, failures
+        lines = [f"{name} cell {number}: {error}" for name, number, error in failures]
+        super().__init__(f"{len(failures)} cell(s) failed (every notebook ran to its end; {summary} lists "
+                         "them):\n" + "\n".join(lines))  # fmt: skip
+
+
+def _failed_cells(nb, name: str, code_cells: list[int]) -> list[tuple[str, int, str]]:
+    """``(notebook, cell number, "Error: message")`` of every cell with an error output."""
+    out = []
+    for index in code_cells:
+        for o in nb.cells[index].get("outputs", []):
+            if o.get("output_type") == "error":
+                message = (o.get("evalue") or "").strip().splitlines()
+                out.append((name, _number(code_cells, index),
+                            f"{o.get('ename')}: {message[0] if message else '(no message)'}"))  # fmt: skip
+    return out
+
+
+def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast: bool,
+                   keep_going: bool = False) -> Path:  # fmt: skip
     import tempfile
 
     import nbformat
@@ -270,6 +303,7 @@ def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast
     if not todo:
         raise RuntimeError(f"no notebook matches {only!r} in {NOTEBOOK_DIR}")
     timings: dict[str, float] = {}
+    failures: list[tuple[str, int, str]] = []
     for number, path in enumerate(todo, start=1):
         start = time.perf_counter()
         for attempt in (1, 2):
@@ -283,6 +317,7 @@ def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast
                     timeout=timeout,
                     kernel_name="python3",
                     resources={"metadata": {"path": str(NOTEBOOK_DIR)}},
+                    allow_errors=keep_going,
                 )
                 watchdog = StallWatchdog(lambda c=client: _kernel_pid(c), stall, bar=bar)
                 client.on_cell_start = _on_cell_start(watchdog, code_cells)
@@ -293,6 +328,8 @@ def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast
                     # the kernel gets its own stdin: an inherited invalid one can deadlock Popen
                     # (jupyter_client.launcher), e.g. when reproduce runs detached without a terminal
                     client.execute(stdin=subprocess.DEVNULL)
+                    if watchdog.stalled is not None:  # keep_going: the interrupted cell is an error output
+                        raise CellExecutionError("", "stalled", "")
                     break
                 except (CellExecutionError, DeadKernelError) as exc:
                     if watchdog.stalled is not None:
@@ -320,7 +357,15 @@ def _run_notebooks(results: Path, only, timeout: int, stall: float, choice, fast
         timings[path.name] = time.perf_counter() - start
         nbformat.write(nb, results / "notebooks" / path.name)
         record_provenance(results, path.stem, choice, fast)
-    return write_summary(results, timings, choice)
+        if keep_going:
+            failed = _failed_cells(nb, path.name, code_cells)
+            failures += failed
+            for name, cell, error in failed:
+                tqdm.write(f"{name}: cell {cell} failed: {error} (going on)")
+    summary = write_summary(results, timings, choice, failures)
+    if failures:
+        raise FailedCellsError(summary, failures)
+    return summary
 
 
 def _number(code_cells: list[int], cell_index: int) -> int:

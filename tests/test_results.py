@@ -149,6 +149,7 @@ def test_summary_says_pid_uses_no_scaling():
     text = summary_markdown({"x": compare(("pid",), trials=1, duration=2.0, progress=False)})
     pid_row = next(line for line in text.splitlines() if "| pid |" in line)
     assert "identified" not in pid_row and "none (PID uses no model)" in pid_row
+    assert "| data/robot.toml |" in pid_row  # the robot file the trials ran, read from them
 
 
 def test_save_figure_returns_nothing(tmp_path, monkeypatch):

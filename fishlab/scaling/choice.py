@@ -121,7 +121,7 @@ def _load_robot(path: Path, stamp: tuple) -> RobotParams:
     return RobotParams.from_toml(path)
 
 
-def _short(path: Path) -> str:
+def _relative(path: Path) -> str:
     """A path relative to the working directory when below it, else as is."""
     try:
         return str(path.relative_to(Path.cwd()))
@@ -203,8 +203,10 @@ class RobotChoice:
         """``"unit"`` or the scaling file's path (a :class:`fishlab.sweep.TrialSpec` ``scaling``)."""
         return "unit" if self.scaling_file is None else str(self.scaling_file)
 
-    def describe(self) -> str:
-        """One line: which robot and scaling, with their digests (for printing and tables)."""
+    def describe(self, relative: bool = True) -> str:
+        """One line: which robot and scaling, with their digests (for printing and tables); paths
+        relative to the working directory when below it (``relative``), else absolute."""
+        _short = _relative if relative else str
         robot = f"robot {_short(self.robot_file)} (sha256 {self.robot_sha256[:12]}"
         robot += ", Table I)" if self.is_table_i else ")"
         if self.scaling_file is None:

@@ -190,15 +190,28 @@ def _scaling_text(trial) -> str:
     return "none (PID uses no model)" if trial.info.get("scaling_kind") == "none" else trial.scaling
 
 
+def _robot_text(trial) -> str:
+    """The robot file a trial's plant ran (``data/robot.toml`` for the shipped one; the path else),
+    from the trial itself (``Trial.info["plant_robot"].source``)."""
+    robot = trial.info.get("plant_robot") or trial.info.get("robot")
+    source = getattr(robot, "source", "?")
+    try:
+        return Path(source).resolve().relative_to(data_path("robot.toml").resolve().parent.parent).as_posix()
+    except (ValueError, OSError):
+        return source
+
+
 def summary_markdown(experiments: Mapping) -> str:
     """Markdown table of :meth:`fishlab.experiment.simulation.Experiment.summary` for several
-    labelled experiments ``{label: Experiment}``."""
+    labelled experiments ``{label: Experiment}``, with the robot file and the scaling each
+    controller's trials ran with (read from the trials)."""
     rows = []
     for label, exp in experiments.items():
         for name, row in exp.summary().items():
             rows.append({"experiment": label, "controller": name, "trials": len(exp.trials[name]), **row,
+                         "robot": _robot_text(exp.trials[name][0]),
                          "scaling": _scaling_text(exp.trials[name][0])})  # fmt: skip
-    columns = ["experiment", "controller", "trials", *METRIC_KEYS, "scaling"]
+    columns = ["experiment", "controller", "trials", *METRIC_KEYS, "robot", "scaling"]
     return rows_markdown(rows, columns, formats=dict.fromkeys(METRIC_KEYS, ".4g"))
 
 
