@@ -34,7 +34,7 @@ dependencies:
       - playwright>=1.44,<2
       # [project.optional-dependencies] hardware
       - pyserial>=3.5,<4
-      # [project.optional-dependencies] lab
+      # [project.optional-dependencies] lab (nbstripout, listed under dev above, is in it too)
       - jupyterlab>=4.1,<5
       # the package itself
       - -e .

@@ -378,6 +378,9 @@ class _PacedClock:
 def _camera(args):
     """``--camera``: None (the emulator's rendered camera) or a VideoCamera (index or file)."""
     choice = args.camera if args.camera is not None else ("0" if args.port else "emulator")
+    if args.camera_file and not args.port:
+        raise UsageError(f"--camera-file {args.camera_file}: calibrates a real camera (with --port); the "
+                         "emulator renders its own, calibrated camera")  # fmt: skip
     if choice == "emulator":
         if args.port:
             raise UsageError(
@@ -393,10 +396,19 @@ def _camera(args):
 
     source = int(choice) if choice.isdigit() else str(_existing_file("--camera", choice))
     try:
-        return VideoCamera(source)
+        camera = VideoCamera(source)
     except ValueError:
         what = "camera index" if isinstance(source, int) else "video file"
         raise UsageError(f"--camera {choice}: cannot open this {what}") from None
+    if args.camera_file:
+        from fishlab.calibration import CameraCalibration
+        from fishlab.config import ParameterError
+
+        try:
+            camera.calibration = CameraCalibration.load(_existing_file("--camera-file", args.camera_file))
+        except ParameterError as exc:
+            raise UsageError(f"--camera-file {args.camera_file}: {exc}") from None
+    return camera
 
 
 def _live(args) -> int:
@@ -650,8 +662,8 @@ def _compile_notice(kernels=KERNELS) -> None:
     them: about a minute on an idle 2-core machine, several on a loaded one; later runs load
     them in a second)."""
     if not kernels_cached(kernels):
-        print("fishlab: first run: compiling the numba kernels into the cache (about 1 minute on an idle "
-              "2-core machine, several on a loaded one; only once, later runs start at once) ...",
+        print("fishlab: first run: compiling the numba kernels into the cache (about 40 s on an idle "
+              "2-core machine, several minutes on a loaded one; only once, later runs start at once) ...",
               file=sys.stderr, flush=True)  # fmt: skip
 
 
@@ -724,6 +736,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None,
                    help="camera index, video file, or 'emulator' (default: 'emulator' without --port, "
                         "camera 0 with --port)")  # fmt: skip
+    p.add_argument("--camera-file", default=None,
+                   help="with --port: the camera file of your camera (fishlab.calibration.save_camera_file; "
+                        "default data/camera.toml)")  # fmt: skip
     p.add_argument("--controller", choices=("backstepping", "pid", "identification"), default="backstepping",
                    help="outer-loop controller, or 'identification': record the identification protocol "
                         "of section IV-A (open loop) for `fishlab identify`")  # fmt: skip
