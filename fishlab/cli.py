@@ -501,7 +501,7 @@ example spec (data/sweeps/example.toml):
   name = "example"                    # the cache folder results/sweeps/example/
   controllers = ["backstepping", "pid"]
   seeds = [0, 1]
-  duration = 30.0                     # s; any other TrialSpec field may be fixed here too:
+  duration = 60.0                     # s; any other TrialSpec field may be fixed here too:
   scaling = "unit"                    # reference, scaling, gamma0_deg, plant, robot = {...}, loop = {...}
   loop = {walls = true}               # LoopOptions fields (base = "paper_literal" for the earlier loop)
 
@@ -512,6 +512,11 @@ example spec (data/sweeps/example.toml):
   fishlab sweep data/sweeps/example.toml                       # a local dask cluster, one worker per core
   fishlab sweep spec.toml --scheduler tcp://host:8786          # a running dask cluster
   fishlab sweep spec.toml --scheduler serial --out /tmp/sweep  # in this process, cache in /tmp/sweep
+  fishlab sweep spec.toml --robot my_robot.toml --scaling my_scaling.toml   # your own robot
+
+A gamma0_deg whose fin would leave the servo range with the robot's amplitude bound is refused (lower
+robot."fin_beat.amplitude_max_deg" with it). Trials shorter than the 40 s steady-state window show
+"-" for the steady angle.
 """
 
 
