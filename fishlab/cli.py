@@ -170,6 +170,7 @@ def _reproduce(args) -> int:
     results = _writable_folder("--results", args.results) if args.results else None
     choice = _choice(args)  # FISHLAB_ROBOT / FISHLAB_SCALING: checked before any notebook runs
     _say_choice(choice)
+    _compile_notice()  # the notebooks' kernels compile them on a first run
     start = time.perf_counter()
     try:
         summary = reproduce(results, only=args.only, stall_timeout=args.stall_timeout, fast=args.fast,

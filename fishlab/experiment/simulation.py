@@ -111,9 +111,9 @@ CONTROLLERS = ("backstepping", "pid")
 PLANT_MODELS = ("plant", "averaged")
 #: Measurement chains: camera model noise (default), exact poses, rendered frames + tracker.
 MEASUREMENTS = ("camera", "exact", "frames")
-#: The default ``scaling`` argument: the identified scaling functions as the controllers use them
-#: (``fishlab.scaling.controller_scaling()``: ``data/scaling.toml``, a component whose fit fails
-#: its held-out validation replaced by K = 1).
+#: The default ``scaling`` argument: the chosen robot's identified scaling functions as the
+#: controllers use them (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_SCALING``, else
+#: ``data/scaling.toml``; a component whose fit fails its held-out validation replaced by K = 1).
 DEFAULT_SCALING = "identified"
 #: What :func:`resolve_scaling` reports as the kind of scaling a trial used (``Trial.info``).
 SCALING_KINDS = ("identified", "fitted", "unit", "custom", "none", "controller")
