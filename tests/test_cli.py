@@ -1,6 +1,7 @@
 """The ``fishlab`` command line (in-process; ``reproduce`` is exercised by CI through nbval)."""
 
 import csv
+import re
 import subprocess
 import sys
 
@@ -8,6 +9,7 @@ import pytest
 
 from fishlab import __version__
 from fishlab.cli import build_parser, main
+from fishlab.sessionlog import read_session
 
 
 def _error(capsys, argv):
@@ -94,6 +96,30 @@ def test_live_emulator_session_with_status_line_and_no_dropped_frames(capsys, tm
     assert "ended: completed; 91 frames" in out  # 3 s at 30 frames/s, plus the frame at t = 0
     assert "reference circle" in out
     assert "| frames " in err and "| sent " in err and "crc errors 0" in err  # the one-line status
+
+
+def test_live_records_the_identification_protocol_with_progress(capsys, tmp_path):
+    code = main(["live", "--controller", "identification", "--duration", "4", "--fast",
+                 "--log-root", str(tmp_path)])  # fmt: skip
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "identification protocol (352 beats), 4 s" in out and "robot data/robot.toml" in out
+    assert "ended: completed; 121 frames of 121 at 30 Hz over 4.0 s" in out
+    assert "identify it with: fishlab identify --session " in out
+    assert re.search(r"t +\d\.\d/4 s \( *\d+ %\)", err), err  # the status line says how far it has got
+    (folder,) = tmp_path.iterdir()
+    header, _ = read_session(folder)
+    assert header["controller"] == "IdentificationProtocol" and header["mode"] == "emulator"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--controller", "pid", "--short-protocol"], "--short-protocol: applies to --controller identification"),
+    (["--controller", "identification", "--scaling", "unit"], "--scaling: the identification protocol"),
+    (["--camera-file", "data/camera.toml"], "--camera-file data/camera.toml: calibrates a real camera"),
+])  # fmt: skip
+def test_live_flags_that_do_not_apply_are_refused(capsys, argv, message):
+    assert main(["live", "--duration", "1", *argv]) == 2
+    assert message in capsys.readouterr().err
 
 
 def test_help_shows_defaults_and_plain_text(capsys):
