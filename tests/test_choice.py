@@ -2,6 +2,7 @@
 environment, Table I; a scaling identified for another robot file is refused where it is used."""
 
 import math
+import os
 import re
 
 import pytest
@@ -189,3 +190,20 @@ def test_a_trial_shorter_than_a_metric_window_gives_nan_with_a_warning():
     with pytest.warns(MetricWindowWarning, match=r"t >= 150 s starts after the 10 s trial"):
         assert math.isnan(trial.orientation_error_after_deg(150.0))
     assert math.isfinite(sim.run_trial("pid", duration=41.0).steady_state_orientation_error_deg())
+
+
+def test_cli_sweep_runs_the_chosen_robot(capsys, tmp_path, mine):
+    robot, scaling = mine
+    spec = tmp_path / "spec.toml"
+    spec.write_text('[sweep]\nname = "mine"\ncontrollers = ["backstepping", "pid"]\nseeds = [0]\n'
+                    'duration = 2.0\n')
+    out = tmp_path / "cache"
+    sweep = ["sweep", str(spec), "--scheduler", "serial", "--out", str(out), "--robot", str(robot)]
+    assert main(sweep) == 2  # backstepping with Table I's scaling on my robot: refused before any trial
+    assert "robot_sha256" in capsys.readouterr().err and not out.exists()
+    assert main([*sweep, "--scaling", str(scaling)]) == 0
+    text = capsys.readouterr().out
+    assert "identified for this robot" in text and f"robot_file {robot.resolve()}" in text
+    rows = [line for line in (out / "trials.jsonl").read_text().splitlines() if line.strip()]
+    assert len(rows) == 2 and all(str(robot.resolve()) in row for row in rows)
+    assert all(name not in os.environ for name in (ROBOT_ENV, SCALING_ENV))  # restored after the command
