@@ -1,6 +1,7 @@
 """The ``fishlab`` command line (in-process; ``reproduce`` is exercised by CI through nbval)."""
 
 import csv
+import os
 import re
 import subprocess
 import sys
@@ -178,3 +179,14 @@ def test_trial_output_paths_are_checked(capsys, tmp_path):
     assert "--plot" in err and ".png" in err
     err = _error(capsys, ["trial", "pid", "--save-csv", str(tmp_path / "missing" / "t.csv")])
     assert "--save-csv" in err and "does not exist" in err
+
+
+def test_a_cold_numba_cache_is_announced(tmp_path):
+    """The first run compiles the kernels (a minute or more) and says so; a cache with them is
+    quiet. numba's own index tells (an empty NUMBA_CACHE_DIR is a first run)."""
+    code = ("from fishlab.cli import _compile_notice, kernels_cached\n"
+            "print(kernels_cached())\n_compile_notice()")  # fmt: skip
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    cold = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert cold.stdout.strip() == "False" and "first run: compiling the numba kernels" in cold.stderr
+    assert "about 40 s" in cold.stderr

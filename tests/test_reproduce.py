@@ -77,3 +77,41 @@ def test_a_notebook_that_stalls_once_runs_again_with_a_fresh_kernel(tmp_path, mo
 def test_stall_timeout_must_be_positive(tmp_path):
     with pytest.raises(ValueError, match="stall_timeout"):
         rp.reproduce(tmp_path, stall_timeout=0.0)
+
+
+def test_keep_going_runs_every_cell_and_the_summary_lists_failures_and_provenance(tmp_path, monkeypatch):
+    table = ("import os, pathlib\nout = pathlib.Path(os.environ['FISHLAB_RESULTS']) / 'tables'\n"
+             "(out / '97_keep.md').write_text('## A table (notebook 97)\\n\\n| a |\\n|---|\\n| 1 |\\n')")
+    fast = "import os\nassert os.environ['FISHLAB_FAST'] == '1'"
+    claim = "assert x == 2, 'a claim that does not hold'"
+    path = _notebook(tmp_path, "97_keep.ipynb", ["x = 1", claim, table, fast])
+    monkeypatch.setattr(rp, "notebooks", lambda: [path])
+    monkeypatch.setattr(rp, "NOTEBOOK_DIR", tmp_path)
+    for name in ("FISHLAB_RESULTS", "FISHLAB_HEADLESS", "FISHLAB_FAST"):
+        monkeypatch.setenv(name, os.environ.get(name, ""))
+    monkeypatch.setenv("FISHLAB_FAST", "0")
+    results = tmp_path / "results"
+    (results / "tables").mkdir(parents=True)
+    (results / "tables" / "96_stale.md").write_text("## A table no run recorded\n\nold\n")
+    with pytest.raises(rp.FailedCellsError) as err:
+        rp.reproduce(results, fast=True, keep_going=True)
+    assert err.value.failures == [("97_keep.ipynb", 2, "AssertionError: a claim that does not hold")]
+    assert os.environ["FISHLAB_FAST"] == "0"  # --fast's variable is the run's only
+    summary = err.value.summary.read_text()
+    assert "| 97_keep.ipynb | 2 | AssertionError: a claim that does not hold |" in summary
+    lines = summary.splitlines()
+    head = lines.index("## A table (notebook 97)")
+    assert lines[head + 2].startswith("*97_keep ran with robot ") and "Table I" in lines[head + 2]
+    assert "(fast mode: shortened horizons)" in lines[head + 2]
+    stale = lines.index("## A table no run recorded")
+    assert lines[stale + 2] == "*Robot and scaling unknown: no run of fishlab reproduce recorded this table.*"
+    assert lines[2].startswith("Run with robot ") and "Table I" in lines[2]
+
+
+def test_reproduce_fast_writes_into_its_own_folder(tmp_path, monkeypatch, capsys):
+    from fishlab.cli import main
+
+    monkeypatch.setenv("FISHLAB_RESULTS", str(tmp_path))
+    assert main(["reproduce", "--fast", "--only", "no-such-notebook"]) == 2
+    assert "no notebook matches" in capsys.readouterr().err
+    assert (tmp_path / "fast").is_dir()  # never over the full run's results
