@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--session", default=None,
                         help="identify from this session folder (log.csv, header.json)")  # fmt: skip
     parser.add_argument("--robot", default=None,
-                        help="robot file with the known values (default: data/robot.toml)")  # fmt: skip
+                        help="robot file with the known values (default: $FISHLAB_ROBOT, else "
+                             "data/robot.toml)")  # fmt: skip
     parser.add_argument("--out", default=None, help="write the identified robot file here (a new file)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     parser.add_argument("--fast", action="store_true",
