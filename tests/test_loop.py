@@ -364,7 +364,8 @@ def test_ablation_runs_and_explains_the_claims():
     again = ab.run_ablation(cases[2:3], trials=1, duration=4.0, known={"default": exp})
     for name in ("backstepping", "pid"):  # the same seeds: the known experiment is the default row
         for key, value in again[0].means[name].items():
-            assert key == "solve_time_s" or value == rows[2].means[name][key]
+            other = rows[2].means[name][key]
+            assert key == "solve_time_s" or value == other or (math.isnan(value) and math.isnan(other))
     with pytest.raises(ValueError, match="does not match"):
         ab.run_ablation(cases[:1], trials=1, duration=4.0, known={"earlier": exp})
     claims = results.paper_claims(exp, ablation=rows)
