@@ -1,6 +1,8 @@
 """The ``fishlab`` command line (in-process; ``reproduce`` is exercised by CI through nbval)."""
 
 import csv
+import os
+import re
 import subprocess
 import sys
 
@@ -8,6 +10,7 @@ import pytest
 
 from fishlab import __version__
 from fishlab.cli import build_parser, main
+from fishlab.sessionlog import read_session
 
 
 def _error(capsys, argv):
@@ -96,14 +99,41 @@ def test_live_emulator_session_with_status_line_and_no_dropped_frames(capsys, tm
     assert "| frames " in err and "| sent " in err and "crc errors 0" in err  # the one-line status
 
 
+def test_live_records_the_identification_protocol_with_progress(capsys, tmp_path):
+    code = main(["live", "--controller", "identification", "--duration", "4", "--fast",
+                 "--log-root", str(tmp_path)])  # fmt: skip
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "identification protocol (352 beats), 4 s" in out and "robot data/robot.toml" in out
+    assert "ended: completed; 121 frames of 121 at 30 Hz over 4.0 s" in out
+    assert "identify it with: fishlab identify --session " in out
+    assert re.search(r"t +\d\.\d/4 s \( *\d+ %\)", err), err  # the status line says how far it has got
+    (folder,) = tmp_path.iterdir()
+    header, _ = read_session(folder)
+    assert header["controller"] == "IdentificationProtocol" and header["mode"] == "emulator"
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--controller", "pid", "--short-protocol"], "--short-protocol: applies to --controller identification"),
+    (["--controller", "identification", "--scaling", "unit"], "--scaling: the identification protocol"),
+    (["--camera-file", "data/camera.toml"], "--camera-file data/camera.toml: calibrates a real camera"),
+])  # fmt: skip
+def test_live_flags_that_do_not_apply_are_refused(capsys, argv, message):
+    assert main(["live", "--duration", "1", *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
 def test_help_shows_defaults_and_plain_text(capsys):
     with pytest.raises(SystemExit):
         main(["--help"])
     out = capsys.readouterr().out
     assert "``" not in out and ":mod:" not in out and "fishlab: trajectory tracking" in out
     help_text = build_parser()._subparsers._group_actions[0].choices["live"].format_help()
-    assert "(default: 60.0)" in help_text and "(default: paper)" in help_text
+    assert "default 60" in help_text and "(default: paper)" in help_text
     assert "(default: None)" not in help_text
+    # every subcommand is listed, the identification and the scaling among them
+    for name in ("reproduce", "trial", "simulate", "sweep", "live", "identify", "scaling"):
+        assert f"    {name}" in out, name
 
 
 def test_version(capsys):
@@ -128,6 +158,16 @@ def test_trial_prints_the_metrics_with_units_and_saves(capsys, tmp_path):
         assert key in out
     effort_line = next(line for line in out.splitlines() if line.startswith("effort"))
     assert " rad s " in effort_line
+    # every metric printed has a unit and a description (none blank)
+    from fishlab.metrics import EXTRA_METRIC_KEYS, METRIC_KEYS
+
+    for key in METRIC_KEYS + EXTRA_METRIC_KEYS:
+        line = next(line for line in out.splitlines() if line.split() and line.split()[0] == key)
+        assert len(line.split()) >= 4, line
+    # the 10 s trial is shorter than the 40 s steady-state window: NaN, and the window is named
+    steady = next(line for line in out.splitlines() if line.startswith("steady_state_orientation_error_deg"))
+    assert "nan" in steady and "note: the steady-state window (40 s" in out
+    assert "robot data/robot.toml" in out and "Table I" in out
     with path.open() as f:
         rows = list(csv.reader(f))
     assert rows[0][:4] == ["t_s", "X_m", "Y_m", "psi_rad"] and len(rows) > 100
@@ -229,3 +269,12 @@ def test_live_and_emulate_take_a_link_key_file(capsys, tmp_path, monkeypatch):
     assert str(key) in err and "chmod 600" in err
     assert main(["emulate", "--duration", "0.3", "--key-file", "none"]) == 0
     assert "frames unauthenticated" in capsys.readouterr().out
+def test_a_cold_numba_cache_is_announced(tmp_path):
+    """The first run compiles the kernels (a minute or more) and says so; a cache with them is
+    quiet. numba's own index tells (an empty NUMBA_CACHE_DIR is a first run)."""
+    code = ("from fishlab.cli import _compile_notice, kernels_cached\n"
+            "print(kernels_cached())\n_compile_notice()")  # fmt: skip
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    cold = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert cold.stdout.strip() == "False" and "first run: compiling the numba kernels" in cold.stderr
+    assert "about 40 s" in cold.stderr

@@ -358,10 +358,12 @@ def test_fins_at_bound_fraction():
 
 
 def test_scaling_has_no_silent_fallback(monkeypatch):
-    def broken():
+    def broken(*args):
         raise ModuleNotFoundError("no scaling")
 
-    monkeypatch.setattr(sim, "controller_scaling", broken)
+    import fishlab.scaling.choice
+
+    monkeypatch.setattr(fishlab.scaling.choice, "controller_scaling", broken)
     with pytest.raises(ModuleNotFoundError):
         sim.resolve_scaling("identified")
     assert sim.resolve_scaling("unit") == (None, "K = 1 (unscaled)")
@@ -456,7 +458,8 @@ def test_ablation_runs_and_explains_the_claims(tmp_path):
                             known={"default": known})
     for name in ("backstepping", "pid"):  # the same seeds: the in-process experiment is the sweep's row
         for key, value in again[0].means[name].items():
-            assert key == "solve_time_s" or value == rows[2].means[name][key]
+            other = rows[2].means[name][key]
+            assert key == "solve_time_s" or value == other or (math.isnan(value) and math.isnan(other))
     with pytest.raises(ValueError, match="do not match"):
         ab.run_ablation(cases[:1], (1000, 1002), duration=4.0, known={"earlier": known})
     claims = results.paper_claims(exp, ablation=rows)

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -63,6 +64,7 @@ from fishlab.identification.observer import CameraModel, PoseObserver
 from fishlab.metrics import (
     EXTRA_METRIC_KEYS,
     METRIC_KEYS,
+    MetricWindowWarning,
     control_effort,
     error_score,
     fins_at_bound_fraction,
@@ -83,7 +85,7 @@ from fishlab.model import (
 )
 from fishlab.params import FinBeat, RobotParams
 from fishlab.reference import Reference, paper_reference
-from fishlab.scaling import controller_scaling, default_scaling
+from fishlab.scaling import SCALING_ENV, choose_robot
 from fishlab.settings import ExperimentConfig, LoopOptions, experiment_config
 
 __all__ = [
@@ -111,9 +113,9 @@ CONTROLLERS = ("backstepping", "pid")
 PLANT_MODELS = ("plant", "averaged")
 #: Measurement chains: camera model noise (default), exact poses, rendered frames + tracker.
 MEASUREMENTS = ("camera", "exact", "frames")
-#: The default ``scaling`` argument: the identified scaling functions as the controllers use them
-#: (``fishlab.scaling.controller_scaling()``: ``data/scaling.toml``, a component whose fit fails
-#: its held-out validation replaced by K = 1).
+#: The default ``scaling`` argument: the chosen robot's identified scaling functions as the
+#: controllers use them (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_SCALING``, else
+#: ``data/scaling.toml``; a component whose fit fails its held-out validation replaced by K = 1).
 DEFAULT_SCALING = "identified"
 #: What :func:`resolve_scaling` reports as the kind of scaling a trial used (``Trial.info``).
 SCALING_KINDS = ("identified", "fitted", "unit", "custom", "none", "controller")
@@ -142,20 +144,29 @@ def scaling_kind(scaling=DEFAULT_SCALING) -> str:
 def resolve_scaling(scaling=DEFAULT_SCALING):
     """``(scaling_object_or_None, description)`` for :func:`run_trial`'s ``scaling`` argument.
 
-    ``"identified"``: ``fishlab.scaling.controller_scaling()`` (``data/scaling.toml``; an error if it
-    cannot be loaded, never a silent K = 1): the identified functions that pass their held-out
-    validation, K = 1 for the others (design record, decision 12). ``"fitted"``: every identified
-    function as fitted, ``fishlab.scaling.default_scaling()`` (for comparison). ``None`` or
-    ``"unit"``: K = 1. Anything else is used as the scaling object (``factors(beat, side)``).
+    ``"identified"``: the chosen robot's scaling as the controllers use it
+    (:func:`fishlab.scaling.choose_robot`: ``FISHLAB_SCALING``, else ``data/scaling.toml``;
+    :func:`fishlab.scaling.controller_scaling` of it; an error if it cannot be loaded or was
+    identified for another robot file than ``FISHLAB_ROBOT``'s, never a silent K = 1): the
+    identified functions that pass their held-out validation, K = 1 for the others (design
+    record, decision 12). ``"fitted"``: every function of that file as fitted (for comparison).
+    ``None`` or ``"unit"``: K = 1. Anything else is used as the scaling object
+    (``factors(beat, side)``).
     """
     kind = scaling_kind(scaling)
     if kind == "unit":
         return None, "K = 1 (unscaled)"
-    if kind == "identified":
-        scaling = controller_scaling()
-        return scaling, f"identified (fishlab.scaling.controller_scaling(): {scaling.source})"
-    if kind == "fitted":
-        return default_scaling(), "fitted (fishlab.scaling.default_scaling(), every function as identified)"
+    if kind in ("identified", "fitted"):
+        choice = choose_robot()
+        if kind == "identified":
+            scaling = choice.scaling()
+            what = "identified (fishlab.scaling.controller_scaling(): {})"
+        else:
+            scaling = choice.fitted_scaling()
+            what = "fitted ({}, every function as identified)"
+        if scaling is None:
+            return None, f"K = 1 (the chosen scaling: {SCALING_ENV}=unit)"
+        return scaling, what.format(scaling.source)
     return scaling, repr(scaling)
 
 
@@ -290,14 +301,18 @@ class Trial:
                               self.beat_commands[:, 1], self.duration)  # fmt: skip
 
     def steady_state_orientation_error_deg(self) -> float:
-        """Mean orientation error over the last ``steady_state_window`` s, in deg."""
+        """Mean orientation error over the last ``steady_state_window`` s, in deg; NaN with a
+        :class:`fishlab.metrics.MetricWindowWarning` for a trial shorter than the window."""
         return math.degrees(steady_state_mean(self.t, self.orientation_error(), self.steady_state_window))
 
     def orientation_error_after_deg(self, t_from: float) -> float:
         """Mean orientation error over the frames with ``t >= t_from`` (s), in deg; NaN when the
         trial is not longer than ``t_from`` (the paper's heading changes "particularly at
-        t >= 150": :data:`fishlab.metrics.HEADING_STEP_TIME`)."""
+        t >= 150": :data:`fishlab.metrics.HEADING_STEP_TIME`), with a
+        :class:`fishlab.metrics.MetricWindowWarning` naming the window."""
         if not self.duration > t_from:
+            warnings.warn(f"the window t >= {t_from:g} s starts after the {self.duration:g} s trial: the "
+                          "orientation error over it is NaN", MetricWindowWarning, stacklevel=2)  # fmt: skip
             return float("nan")
         return math.degrees(float(np.mean(self.orientation_error()[self.t >= t_from])))
 
@@ -503,7 +518,8 @@ def run_trial(
     duration : float, optional
         s; default ``reference.duration`` (the paper's: ``duration`` of ``data/experiment.toml``).
     robot : RobotParams, optional
-        The controller's model; default :meth:`RobotParams.paper`.
+        The controller's model; default the chosen robot (:func:`fishlab.scaling.choose_robot`:
+        ``FISHLAB_ROBOT``, else Table I, :meth:`RobotParams.paper`).
     scaling : "identified" (default), "unit", None or Scaling
         The controller's scaling functions, see :func:`resolve_scaling`.
     initial_state : array_like (6,), optional
@@ -555,7 +571,7 @@ def run_trial(
     """
     wall = time.perf_counter()
     cfg = experiment_config() if config is None else config
-    robot = RobotParams.paper() if robot is None else robot
+    robot = choose_robot().robot if robot is None else robot
     plant_robot = robot if plant_robot is None else plant_robot
     if not isinstance(robot, RobotParams) or not isinstance(plant_robot, RobotParams):
         raise ValueError("robot and plant_robot must be RobotParams")
@@ -591,8 +607,9 @@ def run_trial(
     beat_phase = 0.0 if loop.sampling == "beat_start" else 0.5 * T_p
     if isinstance(controller, str):
         name = controller
-        scaling_obj, scaling_name = resolve_scaling(scaling)
-        kind = scaling_kind(scaling) if name == "backstepping" else "none"  # PID uses no model
+        kind = scaling_kind(scaling)  # a bad argument is refused for either controller
+        kind = kind if name == "backstepping" else "none"  # PID uses no model: nothing to resolve
+        scaling_obj, scaling_name = resolve_scaling(scaling) if kind != "none" else (None, "none (PID)")
         if allocation is not None and not isinstance(allocation, AllocationSettings):
             raise ValueError(f"allocation must be an AllocationSettings, got {type(allocation).__name__}")
         ctrl = make_controller(controller, robot, scaling_obj, solver, gains, t_s, allocation)
@@ -700,7 +717,7 @@ def run_trial(
         measurement=measurement, initial_state=x0, t=frame_t, state=state, measured=measured,
         estimate=estimate, control_t=control_t, commands=commands, solve_times=solve_times,
         beat_start=beats[:, 0], beat_period=beats[:, 1], beat_commands=beats[:, 2:5],
-        wall_time=time.perf_counter() - wall, steady_state_window=min(cfg.steady_state_window, duration),
+        wall_time=time.perf_counter() - wall, steady_state_window=cfg.steady_state_window,
         info={"loop": loop, "beat_phase": beat_phase, "command_latency": loop.latency_s,
               "command_effect": loop.command_effect,
               "control_period": t_s, "frame_rate": camera.frame_rate, "plant_robot": plant_robot,
