@@ -260,9 +260,13 @@ def test_trial_spec_carries_the_band_and_the_servo_voltage():
         TrialSpec("pid", 3, servo_voltage=7.4).validate()
     with pytest.raises(ValueError, match="servo_voltage"):
         TrialSpec("pid", 3, servo_voltage=-1.0)
-    # the band reaches the trial: a wider band never raises the amplitudes' effort here
+    # the band reaches the trial: the narrower band picks other, larger amplitudes at some step
     tr = sim.run_trial("backstepping", seed=3, duration=5.0, allocation=kwargs["allocation"])
-    assert tr.effort() <= sim.run_trial("backstepping", seed=3, duration=5.0).effort() + 1e-9
+    wide = sim.run_trial("backstepping", seed=3, duration=5.0)  # the file's band, 1.1
+    assert not np.array_equal(tr.commands, wide.commands)
+    amp = lambda t: np.hypot(t.commands[:, 0], t.commands[:, 1])  # noqa: E731
+    first = int(np.argmax(np.any(tr.commands != wide.commands, axis=1)))  # the first step they differ
+    assert amp(tr)[first] >= amp(wide)[first] - 1e-12  # least amplitude within the wider band
     with pytest.raises(ValueError, match="allocation must be"):
         sim.run_trial("backstepping", seed=3, duration=2.0, allocation={"tie_break.rel_tol": 0.05})
 
