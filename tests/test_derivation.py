@@ -125,7 +125,8 @@ def test_drawings(robot):
     assert np.isclose(outline[:, 1].max(), robot.fin_offset, rtol=1e-3)
     assert np.isclose(np.ptp(outline[:, 0]), robot.body_length)
     fig, axes = figure1(robot, math.radians(60), math.radians(30), math.radians(50))
-    assert len(axes) == 2
+    assert len(axes) == 3  # panels (a), (b) and (c) of the paper's Fig. 1
+    assert [ax.get_title()[:3] for ax in axes] == ["(a)", "(b)", "(c)"]
     plt.close(fig)
     with pytest.raises(ValueError):
         figure1(robot, -0.1, 0.5, 0.5)

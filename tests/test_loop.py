@@ -448,7 +448,7 @@ def test_ablation_runs_and_explains_the_claims(tmp_path):
         for key, d in r.decisions.items():  # the row's status is the uncertainty rule's on its trials
             assert r.status(key) == d.status and d.n == 2
             same = math.isclose(d.backstepping_mean, r.claims[key][0], rel_tol=1e-12)
-            assert same or key == "heading_steps"  # NaN on 4 s trials
+            assert same or key in ("heading_steps", "steady_state")  # their windows: NaN on 4 s trials
     assert rows[0].outside_tank["backstepping"] >= 0.0 and rows[2].outside_tank["pid"] == 0.0  # walls
     exp = sim.compare(trials=2, seed=seeds[0], duration=4.0, progress=False)
     from fishlab.experiment.claims_study import experiment_rows

@@ -352,7 +352,8 @@ def test_cli_sweep_bad_spec_files_exit_2_without_a_traceback(tmp_path, case):
                            "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=300,
                           check=False)  # fmt: skip
     assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    # stdout holds at most the line naming the chosen robot and scaling, said before the spec is read
+    assert "Traceback" not in proc.stderr and all(ln.startswith("robot ") for ln in proc.stdout.splitlines())
     (line,) = proc.stderr.strip().splitlines()
     assert line.startswith(f"fishlab sweep: error: {path}: ")
 

@@ -330,7 +330,8 @@ def test_the_study_decides_every_group_by_one_rule(study):
     assert all(r["scaling"] == "unit" for r in unit.rows["backstepping"] + unit.rows["pid"])
     # ... and equal block A's PID (the PID uses no model), bit for bit
     for a, b in zip(unit.rows["pid"], st.block_a["pid"], strict=True):
-        assert all(a[k] == b[k] for k in ("position_error_m", "effort", "steady_state_orientation_error_deg"))
+        assert all(a[k] == b[k] or (math.isnan(a[k]) and math.isnan(b[k]))  # NaN: a window the trial lacks
+                   for k in ("position_error_m", "effort", "steady_state_orientation_error_deg"))
     assert set(st.design) == set(cs.DESIGN_SCALINGS)
     for label, d in st.design.items():
         assert all(r["plant"] == "averaged" and r["scaling"] == cs.DESIGN_SCALINGS[label]

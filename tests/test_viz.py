@@ -121,7 +121,7 @@ def _map_results(extra: bool = False):
         values = {k: (1.5 if (n + i) % 2 else 0.4, 1.0) for i, k in enumerate(cm.CLAIM_LETTERS)}
         values["steady_state"] = (3.0 + n % 7, 40.0)
         holds = {k: claim_holds(k, *v, 1.0) for k, v in values.items()}
-        result = cm.CellResult(cm.Cell(m, h, g, d, b), 3, (), values, holds)
+        result = cm.CellResult(cm.Cell(m, h, g, d, b), 3, seeds=(0, 1, 2), values=values, holds=holds)
         if extra:  # a result carrying a field the figure does not know (e.g. a per-cell seed count)
             result = SimpleNamespace(**vars(result), seeds_deciding={"a": 3}, status=result.status)
         out.append(result)
