@@ -577,7 +577,8 @@ def _scaling(name: str):
         return name
     if name == "identified":
         return controller_scaling(SCALING_FILE)
-
+    if name == "fitted":  # every function of the shipped data/scaling.toml as fitted (run_trial's own)
+        return name
     if name in VARIANTS:
         return controller_scaling(variant_scaling_file(name))
     path = Path(name)
