@@ -40,8 +40,11 @@ def test_the_record_comes_from_a_full_run_on_table_i():
 
 
 def _results_section(text: str) -> str:
+    """The README's results section, its generated blocks included (a block's own headings, such as
+    the claims table's, do not end the section)."""
     start = text.index("## What the reproduction found")
-    end = text.index("\n## ", start + 3)
+    masked = pub.BLOCK_PATTERN.sub(lambda m: "x" * len(m.group(0)), text)  # the same length, no "## "
+    end = masked.index("\n## ", start + 3)
     return text[start:end]
 
 
