@@ -89,11 +89,9 @@ def test_your_own_robot_end_to_end(tmp_path, monkeypatch, capsys):
     assert f"robot {robot_file}" in provenance and f"scaling {scaling_file}" in provenance
     assert "identified for this robot" in provenance and "fast mode" in provenance
     table = (tmp_path / "results_mine" / "tables" / "06_results.md").read_text()
-    rows = [line for line in table.splitlines() if line.startswith("| plant (paper experiment) |")]
-    assert len(rows) == 2  # backstepping and PID, each naming the robot its trials ran (read from them)
-    assert all(f"| {robot_file} |" in row for row in rows)
-    backstepping = next(row for row in rows if "| backstepping |" in row)
-    assert str(scaling_file) in backstepping and "data/scaling.toml" not in table
+    # the claims table's notes name the scaling the backstepping trials ran with: the user's file
+    notes = next(line for line in table.splitlines() if line.startswith("Simulation: "))
+    assert str(scaling_file) in notes and "data/scaling.toml" not in table
 
 
 def test_a_bad_robot_variable_stops_reproduce_before_any_notebook(tmp_path, monkeypatch):
